@@ -1,0 +1,25 @@
+"""gcrflow's 2D DEM engine: disks and rigid clumps, linear contacts, walls, periodicity.
+
+The kernels are Numba functions on structure-of-arrays state; :func:`run` is the front.
+Layout: ``state`` (the arrays), ``neighbors`` (cell lists, Verlet lists), ``contact_law``
+(one contact's physics), ``pair_forces`` and ``walls`` (forces over lists), ``integrate``
+(bodies and clumps), ``timestep`` (critical step), ``guards`` (stability checks), ``loop``
+(the compiled time loop) and ``simulation`` (the Python front). No I/O here.
+"""
+
+from .guards import SimulationError
+from .simulation import Contacts, RunResult, critical_time_step, run
+from .state import Bonds, ContactHistory, Material, Scene, Walls
+
+__all__ = [
+    "Bonds",
+    "ContactHistory",
+    "Contacts",
+    "Material",
+    "RunResult",
+    "Scene",
+    "SimulationError",
+    "Walls",
+    "critical_time_step",
+    "run",
+]

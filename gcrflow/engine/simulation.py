@@ -1,0 +1,463 @@
+"""The engine's Python front: resolve a scene's physics, run the compiled loop, report.
+
+``run(scene, steps)`` never mutates its input; it returns a :class:`RunResult` with the
+advanced scene, the contact list, the Love-Weber stress and the wall forces, or raises
+:class:`SimulationError` (a stability guard fired) or ``ValueError`` (a bad scene or step).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from . import guards, loop
+from .clump_mass import clumps_mass_properties
+from .guards import SimulationError
+from .neighbors import csr_from_lists, minimum_image
+from .state import Bonds, ContactHistory, Scene
+from .timestep import critical_step_from_bound
+
+INTEGRATORS = {"verlet": loop.VERLET, "leapfrog": loop.LEAPFROG}
+
+
+@dataclass
+class Contacts:
+    """Touching contacts (pair, wall and intact bonds): normal n from i to j, ft along
+    t = n rotated +90 degrees; wall contacts have ``j = -1 - wall``."""
+
+    i: np.ndarray
+    j: np.ndarray
+    fn: np.ndarray
+    ft: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.i.shape[0]
+
+
+@dataclass
+class RunResult:
+    scene: Scene
+    contacts: Contacts
+    stress: np.ndarray  # (2, 2) Love-Weber over scene.area, Pa, compression positive
+    wall_force: np.ndarray  # (W, 2) force of the particles on each wall, N per m
+    dt: float
+    dt_critical: float
+    steps: int
+    rebuilds: int
+    wall_time_s: float
+    features: dict
+
+
+@dataclass
+class _Prepared:
+    """Arrays in the layout the compiled loop takes, plus what is needed to unpack them."""
+
+    particles: tuple
+    clumps: tuple | None
+    walls: tuple | None
+    bonds: tuple | None
+    bond_ends: tuple | None
+    nb: tuple
+    wnb: tuple | None
+    geometry: tuple
+    physics: tuple
+    springs: tuple
+    rotation: bool
+    features: dict
+
+
+def _f(a, shape=None) -> np.ndarray:
+    out = np.ascontiguousarray(a, dtype=np.float64).copy()
+    return out if shape is None else out.reshape(shape)
+
+
+def default_skin(radius: np.ndarray) -> float:
+    """Verlet skin: 0.3 of the mean radius (a rebuild when a disk moved 0.15 r)."""
+    return 0.3 * float(np.mean(radius)) if radius.size else 0.0
+
+
+def _unwrap_members(pos: np.ndarray, clump: np.ndarray, period) -> None:
+    """Make each periodic clump's members contiguous (minimum image to its first member)."""
+    if period is None or clump.size == 0 or clump.max() < 0:
+        return
+    first: dict[int, int] = {}
+    for i in np.flatnonzero(clump >= 0):
+        c = int(clump[i])
+        if c not in first:
+            first[c] = i
+            continue
+        ref = first[c]
+        dx, dy = minimum_image(pos[i, 0] - pos[ref, 0], pos[i, 1] - pos[ref, 1], period)
+        pos[i, 0] = pos[ref, 0] + dx
+        pos[i, 1] = pos[ref, 1] + dy
+
+
+def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -> _Prepared:
+    """Copy the scene into loop arrays, choosing the physics it needs (None = compiled out)."""
+    scene.validate()
+    mat = scene.material
+    n = scene.count
+    pos = _f(scene.pos, (n, 2))
+    vel = _f(scene.vel, (n, 2))
+    radius = _f(scene.radius)
+    clump = np.ascontiguousarray(scene.clump, dtype=np.int64).copy()
+    fixed = np.ascontiguousarray(scene.fixed, dtype=np.int64).copy()
+    xmin, xmax, ymin, ymax = scene.box
+    lx = (xmax - xmin) if scene.periodic[0] else 0.0
+    ly = (ymax - ymin) if scene.periodic[1] else 0.0
+    period = (lx, ly) if (lx > 0 or ly > 0) else None
+    has_clumps = scene.clump_count > 0
+    has_walls = scene.walls.count > 0
+    has_bonds = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
+    pair_shear = mat.friction > 0
+    rolling = mat.rolling_friction > 0
+    wall_shear = has_walls and mat.wall_friction > 0
+    pair_torque = pair_shear or rolling or has_bonds
+    rotation = pair_torque or wall_shear or has_clumps
+    features = dict(
+        rotation=rotation, shear=pair_shear, rolling=rolling, clumps=has_clumps,
+        walls=has_walls, bonds=has_bonds, periodic=period is not None,
+        gravity=(mat.gravity_x != 0 or mat.gravity_y != 0),
+        viscous_damping=mat.damping_ratio > 0, local_damping=mat.local_damping > 0,
+    )
+
+    mass = mat.density * np.pi * radius**2
+    inertia = 0.5 * mass * radius**2
+    inv_mass = np.where(fixed != 0, 0.0, 1.0 / mass)
+    inv_inertia = np.where(fixed != 0, 0.0, 1.0 / inertia)
+    omega = _f(scene.omega) if rotation else None
+    vel[fixed != 0] = 0.0
+
+    clumps = None
+    if has_clumps:
+        _unwrap_members(pos, clump, period)
+        ncl = scene.clump_count
+        members = np.flatnonzero(clump >= 0)
+        if np.any(fixed[members] != 0):
+            raise ValueError("a clump member is marked fixed; fix whole clumps with walls instead")
+        counts = np.bincount(clump[members], minlength=ncl)
+        if np.any(counts == 0):
+            raise ValueError(f"clump {int(np.flatnonzero(counts == 0)[0])} has no member disks")
+        cmass, com, cinertia = clumps_mass_properties(
+            pos[:, 0], pos[:, 1], radius, clump, mat.density
+        )
+        cmass = _f(cmass)
+        com = _f(com, (ncl, 2))
+        cinertia = _f(cinertia)
+        order = members[np.argsort(clump[members], kind="stable")]
+        cstart = np.zeros(ncl + 1, np.int64)
+        np.cumsum(counts, out=cstart[1:])
+        offsets = np.zeros((n, 2))
+        offsets[members] = pos[members] - com[clump[members]]
+        comega = np.zeros(ncl)
+        np.add.at(comega, clump[members], scene.omega[members])
+        comega /= counts
+        rel = offsets[members]
+        spin_vel = np.stack([-comega[clump[members]] * rel[:, 1],
+                             comega[clump[members]] * rel[:, 0]], 1)
+        cvel = np.zeros((ncl, 2))
+        np.add.at(cvel, clump[members], vel[members] - spin_vel)
+        cvel /= counts[:, None]
+        inv_mass[members] = 1.0 / cmass[clump[members]]
+        inv_inertia[members] = 1.0 / cinertia[clump[members]]
+        clumps = (
+            cstart, np.ascontiguousarray(order, np.int64), com, cvel, np.zeros(ncl), comega,
+            cmass, cinertia, 1.0 / cmass, 1.0 / cinertia, offsets, clump, np.zeros((ncl, 2)),
+            np.zeros(ncl),
+        )
+        loop.place_members(pos, vel, omega, com, cvel, clumps[4], comega, cstart, clumps[1],
+                           offsets, True)
+    particles = (pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia,
+                 clump if has_clumps else None, fixed)
+
+    if skin is None:
+        skin = default_skin(radius)
+    if not (skin >= 0 and np.isfinite(skin)):
+        raise ValueError(f"neighbour skin must be >= 0, got {skin!r}")
+    cell_size = 2.0 * float(radius.max(initial=0.0)) + skin
+    for axis, length in (("x", lx), ("y", ly)):
+        if length and length <= 2.0 * cell_size:
+            raise ValueError(
+                f"periodic {axis} length {length} m must exceed twice the neighbour cutoff "
+                f"{cell_size} m (2 x largest diameter + skin)"
+            )
+    geometry = ((float(xmin), float(xmax), float(ymin), float(ymax)), period, float(skin),
+                cell_size)
+
+    zeta = mat.damping_ratio if mat.damping_ratio > 0 else None
+    alpha = mat.local_damping if mat.local_damping > 0 else None
+    gravity = (mat.gravity_x, mat.gravity_y) if features["gravity"] else None
+    law = (mat.kn, mat.ks, mat.friction, zeta, mat.rolling_friction, mat.rolling_stiffness,
+           mat.bond_kn, mat.bond_ks, mat.bond_tensile_strength, mat.bond_shear_strength)
+    wall_law = (mat.kn, mat.ks, mat.wall_friction, zeta, mat.rolling_friction,
+                mat.rolling_stiffness)
+    physics = (law, wall_law, period, gravity, alpha, float(max_overlap))
+    springs = (mat.kn, mat.ks, mat.rolling_stiffness if rolling else 0.0,
+               mat.bond_kn if has_bonds else 0.0, mat.bond_ks if has_bonds else 0.0)
+
+    bonds = bond_ends = None
+    if has_bonds:
+        b = scene.bonds
+        bonds = (_f(b.rest), _f(b.shear, (b.count, 2)),
+                 np.ascontiguousarray(b.broken, np.int64).copy(),
+                 np.ascontiguousarray(b.break_step, np.int64).copy(), _f(b.break_x),
+                 _f(b.break_y))
+        bond_ends = (np.ascontiguousarray(b.i, np.int64), np.ascontiguousarray(b.j, np.int64))
+
+    # the scene's contact history as "old" lists, carried into the first neighbour lists
+    h = scene.history
+    hi = np.asarray(h.i, np.int64)
+    hj = np.asarray(h.j, np.int64)
+    is_pair = hj >= 0
+    lo = np.minimum(hi[is_pair], hj[is_pair])
+    hi_ = np.maximum(hi[is_pair], hj[is_pair])
+    sign = np.where(hi[is_pair] <= hj[is_pair], 1.0, -1.0)[:, None]
+    values = np.column_stack([h.shear[is_pair] * sign, h.rolling[is_pair] * sign[:, 0]])
+    ps, pj, pv = csr_from_lists(n, lo, hi_, values)
+    wall_rows = ~is_pair
+    ws, wj, wv = csr_from_lists(
+        n, hi[wall_rows], -1 - hj[wall_rows],
+        np.column_stack([h.shear[wall_rows], h.rolling[wall_rows]]),
+    )
+    empty2 = np.zeros((0, 2))
+    old_nb = (
+        ps, pj, np.zeros(n + 1, np.int64), np.zeros(0, np.int64),
+        np.zeros(0, np.int64) if has_bonds else None,
+        np.ascontiguousarray(pv[:, :2]) if pair_shear else None,
+        np.ascontiguousarray(pv[:, 2]) if rolling else None,
+        empty2, empty2.copy() if pair_torque else None, np.zeros(0), np.zeros((n, 2)),
+    )
+    walls = old_wnb = None
+    if has_walls:
+        w = scene.walls
+        walls = (_f(w.p0, (w.count, 2)), _f(w.p1, (w.count, 2)), _f(w.vel, (w.count, 2)),
+                 np.ascontiguousarray(w.servo, np.int64).copy(), _f(w.servo_force),
+                 _f(w.servo_gain), _f(w.servo_vmax), np.zeros((w.count, 2)))
+        old_wnb = (
+            ws, wj, np.ascontiguousarray(wv[:, :2]) if wall_shear else None,
+            np.ascontiguousarray(wv[:, 2]) if rolling else None, empty2,
+            np.zeros(0) if (wall_shear or rolling) else None, np.zeros(0), np.zeros(w.count),
+        )
+    nb, wnb = loop.rebuild(particles, clumps, walls, bonds, bond_ends, old_nb, old_wnb, geometry)
+    return _Prepared(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry, physics,
+                     springs, rotation, features)
+
+
+def _critical(prep: _Prepared, damping_ratio: float) -> float:
+    lam = loop.critical_bound(prep.particles, prep.clumps, prep.walls, prep.bonds, prep.nb,
+                              prep.wnb, prep.springs, prep.geometry[1], prep.rotation)
+    return critical_step_from_bound(lam, damping_ratio)
+
+
+def critical_time_step(scene: Scene, skin: float | None = None) -> float:
+    """Critical time step (s) of the scene's current contacts (see ``timestep``)."""
+    return _critical(prepare(scene, skin), scene.material.damping_ratio)
+
+
+def run(
+    scene: Scene,
+    steps: int,
+    *,
+    dt: float | None = None,
+    dt_factor: float = 0.2,
+    integrator: str = "verlet",
+    skin: float | None = None,
+    max_overlap: float = 0.5,
+    energy_every: int = 100,
+    energy_tolerance: float = 0.5,
+    threads: int | None = None,
+) -> RunResult:
+    """Advance ``scene`` by ``steps`` steps and return the new state and its contacts.
+
+    The step is ``dt`` if given (refused above the critical one), else ``dt_factor`` times
+    the critical step. ``max_overlap`` is the overlap (fraction of the smaller radius) that
+    stops the run; ``energy_every`` steps the energy balance is checked (0 disables it).
+    """
+    started = _time.perf_counter()
+    if int(steps) != steps or steps < 0:
+        raise ValueError(f"steps must be a non-negative integer, got {steps!r}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got {integrator!r}")
+    if not (max_overlap > 0):
+        raise ValueError(f"max_overlap must be > 0, got {max_overlap!r}")
+    previous_threads = numba.get_num_threads()
+    if threads is not None:
+        if not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(
+                f"threads must be in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads!r}"
+            )
+        numba.set_num_threads(threads)
+    try:
+        prep = prepare(scene, skin, max_overlap)
+        zeta = scene.material.damping_ratio
+        dt_c = _critical(prep, zeta)
+        if dt is None:
+            if not 0 < dt_factor <= 1:
+                raise ValueError(f"dt_factor must be in (0, 1], got {dt_factor!r}")
+            dt = dt_factor * dt_c
+        elif not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"time step must be a positive number, got {dt!r}")
+        elif dt > dt_c:
+            raise ValueError(
+                f"time step {dt:.6g} s exceeds the critical step {dt_c:.6g} s of this scene"
+            )
+        damp = np.sqrt(1.0 + zeta * zeta) - zeta
+        lambda_limit = (2.0 * damp / dt) ** 2
+        status, step, particle, value, nb, wnb, rebuilds = loop.advance(
+            int(steps), int(scene.step), float(dt), INTEGRATORS[integrator], prep.particles,
+            prep.clumps, prep.walls, prep.bonds, prep.bond_ends, prep.nb, prep.wnb,
+            prep.geometry, prep.physics, prep.springs, prep.rotation, lambda_limit,
+            int(energy_every), float(energy_tolerance),
+        )
+        if status != guards.OK:
+            raise SimulationError(status, int(step), int(particle),
+                                  _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb))
+        prep.nb, prep.wnb = nb, wnb
+        result = _finish(scene, prep, int(steps), float(dt), dt_c, rebuilds)
+    finally:
+        numba.set_num_threads(previous_threads)
+    result.wall_time_s = _time.perf_counter() - started
+    return result
+
+
+def _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb) -> str:
+    if status == guards.STEP_TOO_LARGE:
+        dt_now = critical_step_from_bound(value, zeta)
+        return f"dt {dt:.6g} s, critical step now {dt_now:.6g} s; use a smaller step factor"
+    if status == guards.ENERGY:
+        return f"energy {value:.6g} J/m"
+    if status == guards.OVERLAP:
+        pos, radius = prep.particles[0], prep.particles[3]
+        walls = prep.walls
+        empty = np.zeros(pos.shape[0] + 1, np.int64)
+        who, ratio = guards.deepest_overlap(
+            pos, radius, nb[0], nb[1], nb[4], None if prep.bonds is None else prep.bonds[2],
+            prep.geometry[1], empty if wnb is None else wnb[0],
+            empty if wnb is None else wnb[1],
+            np.zeros((0, 2)) if walls is None else walls[0],
+            np.zeros((0, 2)) if walls is None else walls[1],
+        )
+        return f"particle {who}: overlap {ratio:.3g} of its radius > limit {max_overlap:g}"
+    return "see the step and particle"
+
+
+def _measure(prep: _Prepared, dt: float, step: int):
+    """Forces of the final state without touching the history (for the contact list)."""
+    pos = prep.particles[0]
+    force = np.zeros_like(pos)
+    torque = None if prep.particles[2] is None else np.zeros(pos.shape[0])
+    loop.compute_forces(prep.particles, prep.clumps, prep.walls, prep.bonds, prep.nb, prep.wnb,
+                        force, torque, prep.physics, dt, False, step)
+
+
+def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
+            rebuilds: int) -> RunResult:
+    _measure(prep, dt, scene.step + steps)
+    pos, vel, omega, radius = prep.particles[:4]
+    period = prep.geometry[1]
+    nb, wnb = prep.nb, prep.wnb
+    row_start, pair_j = nb[0], nb[1]
+    n = scene.count
+    pi = np.repeat(np.arange(n), np.diff(row_start))
+    pj = pair_j
+    d = pos[pi] - pos[pj]
+    if period is not None:
+        for axis, length in enumerate(period):
+            if length > 0:
+                d[:, axis] -= length * np.floor(d[:, axis] / length + 0.5)
+    dist = np.hypot(d[:, 0], d[:, 1])
+    radsum = radius[pi] + radius[pj]
+    bonded = np.zeros(pj.shape[0], bool)
+    if prep.bonds is not None:
+        bonded = (nb[4] >= 0) & (prep.bonds[2][np.maximum(nb[4], 0)] == 0)
+    touching = (dist < radsum) | bonded
+    pair_f = nb[7]
+    n_hat = -d / dist[:, None]  # from i to j
+    fn = nb[9]
+    f_i = pair_f
+    ft = -f_i[:, 0] * n_hat[:, 1] + f_i[:, 1] * n_hat[:, 0]
+    ci = pos[pi] + n_hat * (radius[pi] * dist / radsum)[:, None]
+    stress_sum = np.einsum("ka,kb->ab", d[touching], f_i[touching])
+    sel = touching
+    parts = dict(
+        i=[pi[sel]], j=[pj[sel]], fn=[fn[sel]], ft=[ft[sel]], nx=[n_hat[sel, 0]],
+        ny=[n_hat[sel, 1]], cx=[ci[sel, 0]], cy=[ci[sel, 1]],
+    )
+    hist_i = [pi[touching & ~bonded]]
+    hist_j = [pj[touching & ~bonded]]
+    shear = nb[5][touching & ~bonded] if nb[5] is not None else np.zeros((hist_i[0].size, 2))
+    rolling = nb[6][touching & ~bonded] if nb[6] is not None else np.zeros(hist_i[0].size)
+    hist_shear = [shear]
+    hist_rolling = [rolling]
+    wall_force = np.zeros((scene.walls.count, 2))
+    walls = scene.walls
+    new_walls = walls
+    if prep.walls is not None:
+        wrow_start, wall_of, wshear, wrolling, wp_f, wp_t, wp_fn = wnb[:7]
+        wi = np.repeat(np.arange(n), np.diff(wrow_start))
+        touch_w = wp_fn != 0.0
+        p0, p1 = prep.walls[0], prep.walls[1]
+        q = np.empty((wi.size, 2))
+        for k in range(wi.size):
+            q[k] = _closest(pos[wi[k]], p0[wall_of[k]], p1[wall_of[k]])
+        dw = pos[wi] - q
+        distw = np.hypot(dw[:, 0], dw[:, 1])
+        nw = -dw / np.where(distw > 0, distw, 1.0)[:, None]
+        ftw = -wp_f[:, 0] * nw[:, 1] + wp_f[:, 1] * nw[:, 0]
+        stress_sum += np.einsum("ka,kb->ab", dw[touch_w], wp_f[touch_w])
+        for key, value in (("i", wi), ("j", -1 - wall_of), ("fn", wp_fn), ("ft", ftw),
+                           ("nx", nw[:, 0]), ("ny", nw[:, 1]), ("cx", q[:, 0]),
+                           ("cy", q[:, 1])):
+            parts[key].append(value[touch_w])
+        hist_i.append(wi[touch_w])
+        hist_j.append(-1 - wall_of[touch_w])
+        hist_shear.append(wshear[touch_w] if wshear is not None else np.zeros((touch_w.sum(), 2)))
+        hist_rolling.append(wrolling[touch_w] if wrolling is not None else np.zeros(touch_w.sum()))
+        wall_force = prep.walls[7].copy()
+        new_walls = type(walls)(
+            p0=p0.copy(), p1=p1.copy(), vel=prep.walls[2].copy(), servo=walls.servo.copy(),
+            servo_force=walls.servo_force.copy(), servo_gain=walls.servo_gain.copy(),
+            servo_vmax=walls.servo_vmax.copy(),
+        )
+    contacts = Contacts(
+        i=np.concatenate(parts["i"]).astype(np.int32),
+        j=np.concatenate(parts["j"]).astype(np.int32),
+        **{k: np.concatenate(parts[k]).astype(np.float64)
+           for k in ("fn", "ft", "nx", "ny", "cx", "cy")},
+    )
+    history = ContactHistory(
+        i=np.concatenate(hist_i).astype(np.int32), j=np.concatenate(hist_j).astype(np.int32),
+        shear=np.concatenate(hist_shear).reshape(-1, 2).astype(np.float64),
+        rolling=np.concatenate(hist_rolling).astype(np.float64),
+    )
+    bonds = scene.bonds
+    if prep.bonds is not None:
+        rest, bshear, broken, break_step, break_x, break_y = prep.bonds
+        bonds = Bonds(i=bonds.i.copy(), j=bonds.j.copy(), rest=rest.copy(), shear=bshear.copy(),
+                      broken=broken.astype(np.int8), break_step=break_step.copy(),
+                      break_x=break_x.copy(), break_y=break_y.copy())
+    new = Scene(
+        pos=pos.copy(), vel=vel.copy(),
+        omega=omega.copy() if omega is not None else scene.omega.copy(),
+        radius=scene.radius.copy(), clump=scene.clump.copy(), fixed=scene.fixed.copy(),
+        material=scene.material, box=scene.box, periodic=scene.periodic, walls=new_walls,
+        bonds=bonds, history=history, time=scene.time + steps * dt, step=scene.step + steps,
+    )
+    stress = stress_sum / scene.area
+    return RunResult(scene=new, contacts=contacts, stress=stress, wall_force=wall_force, dt=dt,
+                     dt_critical=dt_c, steps=steps, rebuilds=int(rebuilds), wall_time_s=0.0,
+                     features=prep.features)
+
+
+def _closest(p, a, b):
+    e = b - a
+    t = np.clip(np.dot(p - a, e) / np.dot(e, e), 0.0, 1.0)
+    return a + t * e

@@ -1,0 +1,289 @@
+"""Structure-of-arrays state of a 2D DEM scene.
+
+A :class:`Scene` is plain numpy arrays plus scalar parameters; it is what the kernels advance,
+what :mod:`gcrflow.io` reads and writes (``shared/docs/scene-format.md``) and what the stages
+pass around. Disks have unit thickness: mass = density * pi * r^2, inertia = m r^2 / 2.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+
+@dataclass
+class Material:
+    """Contact and body parameters (SI units, per metre of thickness)."""
+
+    kn: float
+    ks: float
+    friction: float
+    density: float = 2650.0
+    wall_friction: float = 0.0
+    rolling_friction: float = 0.0
+    #: rolling spring stiffness factor: kr = rolling_stiffness * ks * r_eff^2 (Iwashita-Oda)
+    rolling_stiffness: float = 1.0
+    damping_ratio: float = 0.0
+    local_damping: float = 0.0
+    gravity_x: float = 0.0
+    gravity_y: float = 0.0
+    bond_kn: float = 0.0
+    bond_ks: float = 0.0
+    bond_tensile_strength: float = 0.0
+    bond_shear_strength: float = 0.0
+
+    def validate(self) -> None:
+        for name in ("kn", "density"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not np.isfinite(value):
+                raise ValueError(f"{f.name} must be finite, got {value!r}")
+        for name in (
+            "ks", "friction", "wall_friction", "rolling_friction", "rolling_stiffness",
+            "local_damping", "bond_kn", "bond_ks", "bond_tensile_strength",
+            "bond_shear_strength",
+        ):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 <= self.damping_ratio < 1:
+            raise ValueError(f"damping_ratio must be in [0, 1), got {self.damping_ratio!r}")
+        if not 0 <= self.local_damping < 1:
+            raise ValueError(f"local_damping must be in [0, 1), got {self.local_damping!r}")
+
+
+@dataclass
+class Walls:
+    """Rigid wall segments. Particles interact with the side the normal points to
+    (the direction (x1 - x0, y1 - y0) rotated by +90 degrees).
+
+    ``servo`` = 1 makes the engine drive the wall along its normal to hold
+    ``servo_force`` (N per metre of thickness, compressive), with speed
+    ``servo_gain * (servo_force - measured)`` capped at ``servo_vmax``.
+    """
+
+    p0: np.ndarray  # (W, 2)
+    p1: np.ndarray  # (W, 2)
+    vel: np.ndarray  # (W, 2)
+    servo: np.ndarray  # (W,) int8
+    servo_force: np.ndarray  # (W,)
+    servo_gain: np.ndarray  # (W,) m/s per N
+    servo_vmax: np.ndarray  # (W,) m/s
+
+    @classmethod
+    def from_segments(cls, segments, velocities=None) -> Walls:
+        seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        n = seg.shape[0]
+        vel = np.zeros((n, 2)) if velocities is None else np.asarray(velocities, float).reshape(n, 2)
+        return cls(
+            p0=np.ascontiguousarray(seg[:, 0:2]),
+            p1=np.ascontiguousarray(seg[:, 2:4]),
+            vel=vel.copy(),
+            servo=np.zeros(n, np.int8),
+            servo_force=np.zeros(n),
+            servo_gain=np.zeros(n),
+            servo_vmax=np.zeros(n),
+        )
+
+    @classmethod
+    def empty(cls) -> Walls:
+        return cls.from_segments(np.zeros((0, 4)))
+
+    @property
+    def count(self) -> int:
+        return self.p0.shape[0]
+
+    @property
+    def normals(self) -> np.ndarray:
+        d = self.p1 - self.p0
+        length = np.hypot(d[:, 0], d[:, 1])
+        return np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
+
+
+@dataclass
+class Bonds:
+    """Breakable contact bonds between disk pairs (PFC "contact bond" style).
+
+    A bond carries tension and compression with ``bond_kn`` about its rest distance ``rest``
+    and shear with ``bond_ks``; it breaks in tension (mode 1) when the tensile force exceeds
+    ``bond_tensile_strength`` or in shear (mode 2) when the shear force exceeds
+    ``bond_shear_strength``, recording where and when.
+    """
+
+    i: np.ndarray  # (B,) int32
+    j: np.ndarray  # (B,) int32
+    rest: np.ndarray  # (B,) rest distance of the centres (m)
+    shear: np.ndarray  # (B, 2) shear displacement history (m)
+    broken: np.ndarray  # (B,) int8: 0 intact, 1 tension, 2 shear
+    break_step: np.ndarray  # (B,) int64, -1 while intact
+    break_x: np.ndarray  # (B,)
+    break_y: np.ndarray  # (B,)
+
+    @classmethod
+    def between(cls, i, j, rest) -> Bonds:
+        i = np.asarray(i, np.int32)
+        n = i.shape[0]
+        return cls(
+            i=i.copy(),
+            j=np.asarray(j, np.int32).copy(),
+            rest=np.asarray(rest, np.float64).copy(),
+            shear=np.zeros((n, 2)),
+            broken=np.zeros(n, np.int8),
+            break_step=np.full(n, -1, np.int64),
+            break_x=np.full(n, np.nan),
+            break_y=np.full(n, np.nan),
+        )
+
+    @classmethod
+    def empty(cls) -> Bonds:
+        return cls.between(np.zeros(0), np.zeros(0), np.zeros(0))
+
+    @property
+    def count(self) -> int:
+        return self.i.shape[0]
+
+
+@dataclass
+class ContactHistory:
+    """History carried by touching pairs between runs: shear displacement and rolling moment.
+
+    Pair contacts have ``j >= 0``; wall contacts store ``j = -1 - wall``.
+    """
+
+    i: np.ndarray  # (C,) int32
+    j: np.ndarray  # (C,) int32
+    shear: np.ndarray  # (C, 2)
+    rolling: np.ndarray  # (C,)
+
+    @classmethod
+    def empty(cls) -> ContactHistory:
+        return cls(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 2)), np.zeros(0))
+
+
+@dataclass
+class Scene:
+    """Everything the engine needs to advance a 2D DEM system."""
+
+    pos: np.ndarray  # (N, 2)
+    vel: np.ndarray  # (N, 2)
+    omega: np.ndarray  # (N,)
+    radius: np.ndarray  # (N,)
+    clump: np.ndarray  # (N,) int32, -1 for a free disk
+    fixed: np.ndarray  # (N,) int8
+    material: Material
+    box: tuple[float, float, float, float]  # xmin, xmax, ymin, ymax
+    periodic: tuple[bool, bool] = (False, False)
+    walls: Walls = field(default_factory=Walls.empty)
+    bonds: Bonds = field(default_factory=Bonds.empty)
+    history: ContactHistory = field(default_factory=ContactHistory.empty)
+    time: float = 0.0
+    step: int = 0
+
+    @classmethod
+    def from_arrays(
+        cls,
+        x,
+        y,
+        radius,
+        material: Material,
+        box,
+        *,
+        vx=None,
+        vy=None,
+        omega=None,
+        clump=None,
+        fixed=None,
+        periodic=(False, False),
+        walls: Walls | None = None,
+        bonds: Bonds | None = None,
+    ) -> Scene:
+        """Build a scene from plain arrays; missing velocities are zero, disks are free."""
+        x = np.asarray(x, np.float64).ravel()
+        n = x.shape[0]
+
+        def col(a, dtype, default):
+            return np.full(n, default, dtype) if a is None else np.asarray(a, dtype).ravel().copy()
+
+        scene = cls(
+            pos=np.ascontiguousarray(np.stack([x, np.asarray(y, np.float64).ravel()], 1)),
+            vel=np.ascontiguousarray(np.stack([col(vx, np.float64, 0.0), col(vy, np.float64, 0.0)], 1)),
+            omega=col(omega, np.float64, 0.0),
+            radius=col(radius, np.float64, 0.0),
+            clump=col(clump, np.int32, -1),
+            fixed=col(fixed, np.int8, 0),
+            material=material,
+            box=tuple(float(v) for v in box),
+            periodic=(bool(periodic[0]), bool(periodic[1])),
+            walls=walls if walls is not None else Walls.empty(),
+            bonds=bonds if bonds is not None else Bonds.empty(),
+        )
+        scene.validate()
+        return scene
+
+    @property
+    def count(self) -> int:
+        return self.pos.shape[0]
+
+    @property
+    def clump_count(self) -> int:
+        return int(self.clump.max()) + 1 if self.count and self.clump.max() >= 0 else 0
+
+    @property
+    def area(self) -> float:
+        xmin, xmax, ymin, ymax = self.box
+        return (xmax - xmin) * (ymax - ymin)
+
+    def copy(self) -> Scene:
+        return copy.deepcopy(self)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first inconsistent value."""
+        n = self.count
+        for name, shape in (
+            ("pos", (n, 2)), ("vel", (n, 2)), ("omega", (n,)), ("radius", (n,)),
+            ("clump", (n,)), ("fixed", (n,)),
+        ):
+            arr = getattr(self, name)
+            if arr.shape != shape:
+                raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+        for name in ("pos", "vel", "omega", "radius"):
+            arr = getattr(self, name)
+            bad = np.flatnonzero(~np.isfinite(arr.reshape(n, -1)).all(axis=1))
+            if bad.size:
+                raise ValueError(f"{name} of particle {bad[0]} is not finite: {arr[bad[0]]}")
+        bad = np.flatnonzero(self.radius <= 0)
+        if bad.size:
+            raise ValueError(f"radius of particle {bad[0]} must be > 0, got {self.radius[bad[0]]}")
+        xmin, xmax, ymin, ymax = self.box
+        if not all(np.isfinite(self.box)) or not (xmax > xmin and ymax > ymin):
+            raise ValueError(f"domain box must have xmax > xmin and ymax > ymin, got {self.box}")
+        # periodic directions wrap, so only bounded directions must contain the centres
+        out_x = (self.pos[:, 0] < xmin) | (self.pos[:, 0] > xmax)
+        out_y = (self.pos[:, 1] < ymin) | (self.pos[:, 1] > ymax)
+        outside = np.flatnonzero((out_x & (not self.periodic[0])) | (out_y & (not self.periodic[1])))
+        if outside.size:
+            k = outside[0]
+            raise ValueError(f"particle {k} at {tuple(self.pos[k])} lies outside the box {self.box}")
+        if n and (self.clump.min() < -1):
+            raise ValueError(f"clump index must be >= -1, got {self.clump.min()}")
+        self.material.validate()
+        w = self.walls
+        if w.count:
+            length = np.hypot(*(w.p1 - w.p0).T)
+            bad = np.flatnonzero(~(length > 0))
+            if bad.size:
+                raise ValueError(f"wall {bad[0]} has zero length")
+            for name in ("p0", "p1", "vel"):
+                arr = getattr(w, name)
+                if not np.isfinite(arr).all():
+                    raise ValueError(f"wall {name} is not finite")
+        b = self.bonds
+        if b.count:
+            if b.i.min() < 0 or b.j.max() >= n or b.j.min() < 0 or b.i.max() >= n:
+                raise ValueError("bond particle index out of range")
+            if np.any(b.i == b.j):
+                raise ValueError("a bond joins a particle to itself")
