@@ -142,9 +142,8 @@ def drift_clumps(com, cvel, cangle, comega, dt):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, offsets,
-                  positions):
-    """Members follow their clump rigidly: position (if ``positions``), velocity and spin."""
+def place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, offsets):
+    """Members follow their clump rigidly: position, velocity and spin."""
     for c in prange(com.shape[0]):
         cs = np.cos(cangle[c])
         sn = np.sin(cangle[c])
@@ -152,9 +151,24 @@ def place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, 
             i = cmembers[q]
             rx = cs * offsets[i, 0] - sn * offsets[i, 1]
             ry = sn * offsets[i, 0] + cs * offsets[i, 1]
-            if positions:
-                pos[i, 0] = com[c, 0] + rx
-                pos[i, 1] = com[c, 1] + ry
+            pos[i, 0] = com[c, 0] + rx
+            pos[i, 1] = com[c, 1] + ry
+            vel[i, 0] = cvel[c, 0] - comega[c] * ry
+            vel[i, 1] = cvel[c, 1] + comega[c] * rx
+            if omega is not None:
+                omega[i] = comega[c]
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def member_velocities(vel, omega, cangle, cvel, comega, cstart, cmembers, offsets):
+    """Members take their clump's velocity field (positions unchanged)."""
+    for c in prange(cvel.shape[0]):
+        cs = np.cos(cangle[c])
+        sn = np.sin(cangle[c])
+        for q in range(cstart[c], cstart[c + 1]):
+            i = cmembers[q]
+            rx = cs * offsets[i, 0] - sn * offsets[i, 1]
+            ry = sn * offsets[i, 0] + cs * offsets[i, 1]
             vel[i, 0] = cvel[c, 0] - comega[c] * ry
             vel[i, 1] = cvel[c, 1] + comega[c] * rx
             if omega is not None:

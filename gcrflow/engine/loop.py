@@ -21,16 +21,16 @@ from .integrate import (
     kick_clumps,
     kick_free,
     max_displacement,
+    member_velocities,
     place_members,
     reduce_clumps,
 )
 from .neighbors import (
     build_pairs,
     build_wall_pairs,
-    carry_history,
-    carry_values,
     transpose_pairs,
 )
+from .optional import bond_broken, carried1, carried2, clump_centres, zeros_if
 from .pair_forces import bond_of_pairs, gather_forces, pair_forces
 from .timestep import stiffness_bound
 from .walls import add_wall_forces, move_walls, servo_velocities, wall_forces
@@ -84,31 +84,6 @@ def wrap_periodic(pos, clumps, period, box):
 
 
 @njit(cache=True, error_model="numpy")
-def _carried2(old_start, old_partner, old, new_start, new_partner):
-    """History (pairs, 2) carried to a new list, or None where the scene has none."""
-    if old is None:
-        return None
-    return carry_history(old_start, old_partner, old, new_start, new_partner,
-                         np.empty((new_partner.shape[0], 2)))
-
-
-@njit(cache=True, error_model="numpy")
-def _carried1(old_start, old_partner, old, new_start, new_partner):
-    if old is None:
-        return None
-    return carry_values(old_start, old_partner, old, new_start, new_partner,
-                        np.empty(new_partner.shape[0]))
-
-
-@njit(cache=True, error_model="numpy")
-def _zeros_if(template, shape):
-    """Zeros of ``shape`` where ``template`` is an array, None where it is None."""
-    if template is None:
-        return None
-    return np.zeros(shape)
-
-
-@njit(cache=True, error_model="numpy")
 def _clump_gravity_work(clumps, gravity, dt):
     if clumps is None or gravity is None:
         return 0.0
@@ -138,9 +113,9 @@ def rebuild(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry):
         new_bond = bond_of_pairs(new_start, new_j, b_start, b_partner, b_id)
     npair = new_j.shape[0]
     new_tr_start, new_tr_pair = transpose_pairs(n, new_start, new_j)
-    new_shear = _carried2(row_start, pair_j, shear, new_start, new_j)
-    new_rolling = _carried1(row_start, pair_j, rolling, new_start, new_j)
-    new_pair_t = _zeros_if(pair_t, (npair, 2))
+    new_shear = carried2(row_start, pair_j, shear, new_start, new_j)
+    new_rolling = carried1(row_start, pair_j, rolling, new_start, new_j)
+    new_pair_t = zeros_if(pair_t, (npair, 2))
     ref_pos[:, :] = pos
     nb = (new_start, new_j, new_tr_start, new_tr_pair, new_bond, new_shear, new_rolling,
           np.zeros((npair, 2)), new_pair_t, np.zeros(npair), ref_pos)
@@ -149,9 +124,9 @@ def rebuild(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry):
         p0, p1 = walls[0], walls[1]
         new_wstart, new_wall_of = build_wall_pairs(pos, radius, fixed, p0, p1, skin)
         nwp = new_wall_of.shape[0]
-        new_wshear = _carried2(wrow_start, wall_of, wshear, new_wstart, new_wall_of)
-        new_wrolling = _carried1(wrow_start, wall_of, wrolling, new_wstart, new_wall_of)
-        new_wp_t = _zeros_if(wp_t, nwp)
+        new_wshear = carried2(wrow_start, wall_of, wshear, new_wstart, new_wall_of)
+        new_wrolling = carried1(wrow_start, wall_of, wrolling, new_wstart, new_wall_of)
+        new_wp_t = zeros_if(wp_t, nwp)
         wall_moved[:] = 0.0
         wnb = (new_wstart, new_wall_of, new_wshear, new_wrolling, np.zeros((nwp, 2)), new_wp_t,
                np.zeros(nwp), wall_moved)
@@ -199,8 +174,7 @@ def kick(particles, clumps, force, torque, h):
     if clumps is not None:
         cstart, cmembers, com, cvel, cangle, comega = clumps[:6]
         kick_clumps(cvel, comega, clumps[12], clumps[13], clumps[8], clumps[9], h)
-        place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, clumps[10],
-                      False)
+        member_velocities(vel, omega, cangle, cvel, comega, cstart, cmembers, clumps[10])
 
 
 @njit(cache=True, error_model="numpy")
@@ -210,8 +184,7 @@ def drift(particles, clumps, dt):
     if clumps is not None:
         cstart, cmembers, com, cvel, cangle, comega = clumps[:6]
         drift_clumps(com, cvel, cangle, comega, dt)
-        place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, clumps[10],
-                      True)
+        place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, clumps[10])
 
 
 @njit(cache=True, error_model="numpy")
@@ -240,8 +213,8 @@ def critical_bound(particles, clumps, walls, bonds, nb, wnb, springs, period, ro
     """Largest Lambda (see ``timestep``) of the current contacts."""
     pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia, clump, fixed = particles
     row_start, pair_j, tr_start, tr_pair, pair_bond = nb[:5]
-    com = None if clumps is None else clumps[2]
-    broken = None if bonds is None else bonds[2]
+    com = clump_centres(clumps)
+    broken = bond_broken(bonds)
     if walls is None:
         empty = np.zeros(pos.shape[0] + 1, np.int64)
         return stiffness_bound(pos, radius, inv_mass, inv_inertia, clump, com, row_start, pair_j,
@@ -263,22 +236,26 @@ def advance(steps, step0, dt, integrator, particles, clumps, walls, bonds, bond_
     pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia, clump, fixed = particles
     box, period, skin, cell_size = geometry
     force = np.zeros_like(pos)
-    torque = _zeros_if(omega, radius.shape[0])
+    torque = zeros_if(omega, radius.shape[0])
+    # runtime booleans: literal True/False arguments would make Numba compile (and cache)
+    # literal-specialised copies of the force kernels, which it has been seen to mix up
+    setup_pass = integrator < 0
+    stepping = integrator >= 0
     half_skin_sq = 0.25 * skin * skin
     rebuilds = 0
     e_ref = system_energy(particles, clumps, walls, bonds, nb, wnb, springs, period)
     work_in = 0.0
     work_pos = 0.0
     if integrator == VERLET:
-        compute_forces(particles, clumps, walls, bonds, nb, wnb, force, torque, physics, dt, False,
-                       step0)
+        compute_forces(particles, clumps, walls, bonds, nb, wnb, force, torque, physics, dt,
+                       setup_pass, step0)
     for s in range(steps):
         step = step0 + s + 1
         if integrator == VERLET:
             kick(particles, clumps, force, torque, 0.5 * dt)
         else:
             deep, broke, work = compute_forces(particles, clumps, walls, bonds, nb, wnb, force,
-                                               torque, physics, dt, True, step)
+                                               torque, physics, dt, stepping, step)
             work_in += work
             work_pos += max(work, 0.0)
             if deep > 0:
@@ -299,7 +276,7 @@ def advance(steps, step0, dt, integrator, particles, clumps, walls, bonds, bond_
             wrap_periodic(pos, clumps, period, box)
             if clumps is not None:
                 c = clumps
-                place_members(pos, vel, omega, c[2], c[3], c[4], c[5], c[0], c[1], c[10], True)
+                place_members(pos, vel, omega, c[2], c[3], c[4], c[5], c[0], c[1], c[10])
             nb, wnb = rebuild(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry)
             rebuilds += 1
             lam = critical_bound(particles, clumps, walls, bonds, nb, wnb, springs, period,
@@ -308,7 +285,7 @@ def advance(steps, step0, dt, integrator, particles, clumps, walls, bonds, bond_
                 return guards.STEP_TOO_LARGE, step, -1, lam, nb, wnb, rebuilds
         if integrator == VERLET:
             deep, broke, work = compute_forces(particles, clumps, walls, bonds, nb, wnb, force,
-                                               torque, physics, dt, True, step)
+                                               torque, physics, dt, stepping, step)
             work_in += work
             work_pos += max(work, 0.0)
             if deep > 0:

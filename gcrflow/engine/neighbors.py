@@ -107,11 +107,12 @@ def _pair_allowed(i, j, clump, fixed):
 
 @njit(cache=True, error_model="numpy")
 def _scan_row(i, pos, radius, clump, fixed, period, skin, grid, bond_start, bond_partner,
-              out, base, write):
+              out, base):
     """Partners j > i of particle ``i``: cell neighbours within the cutoff, then bonds.
 
-    Writes them to ``out[base:]`` when ``write``; returns how many there are.
+    Writes them to ``out[base:]`` unless ``out`` is empty (a counting pass); returns how many.
     """
+    write = out.shape[0] > 0
     ncx, ncy, cell_start, items, cell_of, px, py = grid
     cells = np.empty(9, np.int64)
     m = _neighbour_cells(cell_of[i], ncx, ncy, px, py, cells)
@@ -155,12 +156,12 @@ def build_pairs(pos, radius, clump, fixed, box, period, skin, cell_size, bond_st
     dummy = np.empty(0, np.int64)
     for i in prange(n):
         counts[i + 1] = _scan_row(i, pos, radius, clump, fixed, period, skin, grid, bond_start,
-                                  bond_partner, dummy, 0, False)
+                                  bond_partner, dummy, 0)
     row_start = np.cumsum(counts)
     pair_j = np.empty(row_start[n], np.int64)
     for i in prange(n):
         _scan_row(i, pos, radius, clump, fixed, period, skin, grid, bond_start, bond_partner,
-                  pair_j, row_start[i], True)
+                  pair_j, row_start[i])
     return row_start, pair_j
 
 
@@ -211,8 +212,11 @@ def segment_closest(px, py, x0, y0, x1, y1):
 
 
 @njit(cache=True, error_model="numpy")
-def _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, out, base, write):
-    """Walls within r + skin of particle ``i`` on their normal side; returns the count."""
+def _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, out, base):
+    """Walls within r + skin of particle ``i`` on their normal side; returns the count.
+
+    Writes them to ``out[base:]`` unless ``out`` is empty (a counting pass)."""
+    write = out.shape[0] > 0
     k = 0
     for w in range(wall_p0.shape[0]):
         x0 = wall_p0[w, 0]
@@ -242,12 +246,12 @@ def build_wall_pairs(pos, radius, fixed, wall_p0, wall_p1, skin):
     dummy = np.empty(0, np.int64)
     for i in prange(n):
         if fixed[i] == 0:
-            counts[i + 1] = _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, dummy, 0, False)
+            counts[i + 1] = _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, dummy, 0)
     wrow_start = np.cumsum(counts)
     wall_of = np.empty(wrow_start[n], np.int64)
     for i in prange(n):
         if fixed[i] == 0:
-            _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, wall_of, wrow_start[i], True)
+            _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, wall_of, wrow_start[i])
     return wrow_start, wall_of
 
 

@@ -25,8 +25,11 @@ INTEGRATORS = {"verlet": loop.VERLET, "leapfrog": loop.LEAPFROG}
 
 @dataclass
 class Contacts:
-    """Touching contacts (pair, wall and intact bonds): normal n from i to j, ft along
-    t = n rotated +90 degrees; wall contacts have ``j = -1 - wall``."""
+    """Touching contacts (pair, wall and intact bonds), wall contacts with ``j = -1 - wall``.
+
+    n points from i to j and t is n rotated by +90 degrees; the force of i on j is
+    ``fn n + ft t`` (fn > 0 in compression), the force on i its opposite.
+    """
 
     i: np.ndarray
     j: np.ndarray
@@ -174,7 +177,7 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -
             np.zeros(ncl),
         )
         loop.place_members(pos, vel, omega, com, cvel, clumps[4], comega, cstart, clumps[1],
-                           offsets, True)
+                           offsets)
     particles = (pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia,
                  clump if has_clumps else None, fixed)
 
@@ -383,7 +386,8 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
     n_hat = -d / dist[:, None]  # from i to j
     fn = nb[9]
     f_i = pair_f
-    ft = -f_i[:, 0] * n_hat[:, 1] + f_i[:, 1] * n_hat[:, 0]
+    # ft: tangential component (along t = rot90(n)) of the force of i on j, fn n + ft t
+    ft = f_i[:, 0] * n_hat[:, 1] - f_i[:, 1] * n_hat[:, 0]
     ci = pos[pi] + n_hat * (radius[pi] * dist / radsum)[:, None]
     stress_sum = np.einsum("ka,kb->ab", d[touching], f_i[touching])
     sel = touching
@@ -411,7 +415,7 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
         dw = pos[wi] - q
         distw = np.hypot(dw[:, 0], dw[:, 1])
         nw = -dw / np.where(distw > 0, distw, 1.0)[:, None]
-        ftw = -wp_f[:, 0] * nw[:, 1] + wp_f[:, 1] * nw[:, 0]
+        ftw = wp_f[:, 0] * nw[:, 1] - wp_f[:, 1] * nw[:, 0]
         stress_sum += np.einsum("ka,kb->ab", dw[touch_w], wp_f[touch_w])
         for key, value in (("i", wi), ("j", -1 - wall_of), ("fn", wp_fn), ("ft", ftw),
                            ("nx", nw[:, 0]), ("ny", nw[:, 1]), ("cx", q[:, 0]),

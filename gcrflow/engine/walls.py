@@ -102,7 +102,7 @@ def add_wall_forces(wrow_start, wall_of, wp_f, wp_t, wall_vel, force, torque, wa
             w = wall_of[k]
             force[i, 0] += wp_f[k, 0]
             force[i, 1] += wp_f[k, 1]
-            if torque is not None:
+            if wp_t is not None:
                 torque[i] += wp_t[k]
             wall_force[w, 0] -= wp_f[k, 0]
             wall_force[w, 1] -= wp_f[k, 1]

@@ -1,0 +1,331 @@
+"""The ``gcrflow`` command (also ``python -m gcrflow``); see ``docs/cli.md``.
+
+Every command reads its inputs, does all its work in memory and writes its one output at the
+end, atomically: a failed command never leaves an output file behind. Bad input (a missing or
+inconsistent file, a bad number, a time step above the critical one, a simulation that blows
+up) prints one line ``gcrflow: error: ...`` and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import shlex
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import gcrflow
+
+log = logging.getLogger("gcrflow")
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 2, 130, 143
+#: default length of `gcrflow demo`
+DEMO_STEPS = 50_000
+
+
+class CLIError(Exception):
+    """Bad input: reported as one ``gcrflow: error: ...`` line, exit status 2."""
+
+
+class _Terminated(BaseException):
+    """SIGTERM (e.g. Snakemake cancelling a job), raised so that temporaries are removed."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line instead of usage + message, and no sys.exit
+        raise CLIError(f"{message} (see '{self.prog} --help')")
+
+
+# --------------------------------------------------------------------------------------------
+# argument types
+# --------------------------------------------------------------------------------------------
+
+
+def _int_at_least(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _out_path(text: str) -> Path:
+    path = Path(text)
+    if not text or path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory, expected a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} is not writable")
+    return path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="gcrflow",
+        description="2D DEM virtual laboratory for graded crushed rocks.",
+    )
+    parser.add_argument("--version", action="version", version=f"gcrflow {gcrflow.__version__}")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress log lines")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser(
+        "run", help="advance a scene N steps",
+        description="Advance the scene in SCENE.nc N steps and write the final state, the "
+                    "contact list, the wall forces, the stress tensor and provenance to OUT.nc.",
+    )
+    p.add_argument("scene", metavar="SCENE.nc", help="input scene file (scene-format.md)")
+    p.add_argument("--steps", type=_int_at_least(0), required=True, metavar="N",
+                   help="number of time steps (>= 0)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--dt", type=_positive_float, default=None, metavar="SECONDS",
+                   help="time step; refused above the critical one")
+    g.add_argument("--dt-factor", type=_positive_float, default=0.2, metavar="F",
+                   help="time step as a fraction of the critical one (default 0.2)")
+    p.add_argument("--integrator", choices=("verlet", "leapfrog"), default="verlet",
+                   help="time integration scheme (default verlet)")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="output scene file (written at the end, atomically)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "demo", help="small engine demo: polydisperse disks settling in a box",
+        description="Build a box of 4 walls holding a few hundred polydisperse disks, let them "
+                    "settle under gravity, and write the final scene (as `run` does) to OUT.nc.",
+    )
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="output scene file")
+    p.add_argument("--steps", type=_int_at_least(0), default=DEMO_STEPS, metavar="N",
+                   help=f"number of time steps (default {DEMO_STEPS})")
+    p.add_argument("--particles", type=_int_at_least(1), default=300, metavar="N",
+                   help="number of disks (default 300)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help="random seed (default 0)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+# --------------------------------------------------------------------------------------------
+# engine driving
+# --------------------------------------------------------------------------------------------
+
+
+def advance(scene, steps: int, *, dt=None, dt_factor=0.2, integrator="verlet", label="run"):
+    """Run the engine ``steps`` steps in one call; returns ``(result, wall_time_s)``.
+
+    One call, not chunks: the engine does not (yet) continue a velocity-Verlet run
+    bit-identically from a restart, so progress chunks would change the result. It logs the
+    start and the end; a progress line every few seconds needs a callback in the engine.
+    """
+    from gcrflow.engine import run
+
+    t0 = time.perf_counter()
+    log.info("%s: %d steps ...", label, steps)
+    result = run(scene, steps, dt=dt, dt_factor=dt_factor, integrator=integrator)
+    wall_time = time.perf_counter() - t0
+    rate = steps / wall_time if wall_time > 0 else float("inf")
+    log.info("%s: %d steps in %.3g s (%.3g steps/s), dt = %.4g s (critical %.4g s)", label,
+             steps, wall_time, rate, result.dt, result.dt_critical)
+    return result, wall_time
+
+
+def _engine_errors():
+    from gcrflow.engine import SimulationError
+
+    return (SimulationError, ValueError)
+
+
+def _summary(result) -> str:
+    s = result.scene
+    c = result.contacts
+    stress = result.stress
+    return (f"{s.count} disks, t = {s.time:.6g} s (step {s.step}), dt = {result.dt:.4g} s, "
+            f"{len(c.i)} contacts, stress_xx = {stress[0, 0]:.4g} Pa, "
+            f"stress_yy = {stress[1, 1]:.4g} Pa")
+
+
+def _write_output(result, out: Path, provenance: dict) -> None:
+    from gcrflow.io.scene import scene_to_dataset, write_dataset
+
+    ds = scene_to_dataset(result.scene, result)
+    ds.attrs.update(provenance)
+    try:
+        write_dataset(ds, out)
+    except OSError as exc:
+        raise CLIError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+
+
+def _command_line(argv: Sequence[str]) -> str:
+    return shlex.join(["gcrflow", *argv])
+
+
+# --------------------------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------------------------
+
+
+def cmd_run(args, argv) -> int:
+    from gcrflow.io.provenance import provenance_attrs
+    from gcrflow.io.scene import SceneError, dataset_to_scene, open_scene_dataset
+
+    try:
+        ds_in = open_scene_dataset(args.scene)
+        scene = dataset_to_scene(ds_in, source=args.scene)
+    except SceneError as exc:
+        raise CLIError(str(exc)) from None
+    seed = ds_in.attrs.get("seed", -1)
+    try:
+        seed = int(seed) if float(seed) == int(seed) else -1
+    except (TypeError, ValueError, OverflowError):
+        seed = -1
+    log.info("run: %s: %d disks, %d walls, %d bonds", args.scene, scene.count,
+             scene.walls.count, scene.bonds.count)
+    try:
+        result, wall_time = advance(scene, args.steps, dt=args.dt, dt_factor=args.dt_factor,
+                                    integrator=args.integrator, label="run")
+    except _engine_errors() as exc:
+        raise CLIError(f"{args.scene}: {exc}") from None
+    config = {"run": {"steps": args.steps, "dt": args.dt,
+                      "dt_factor": None if args.dt is not None else args.dt_factor,
+                      "integrator": args.integrator}}
+    provenance = provenance_attrs(
+        _command_line(argv), config, seed, [args.scene], wall_time, args.steps,
+        title=f"gcrflow run of {Path(args.scene).name}",
+        summary=f"Scene {args.scene} advanced {args.steps} steps by the gcrflow DEM engine: "
+                "final state, contact list, wall forces and stress tensor.",
+    )
+    _write_output(result, args.out, provenance)
+    log.info("wrote %s: %s", args.out, _summary(result))
+    return EXIT_OK
+
+
+# ---- demo
+
+
+def demo_scene(particles: int = 300, seed: int = 0):
+    """A box of 4 walls (inward normals) with ``particles`` polydisperse disks (radii uniform
+    in [1.5, 3] mm) on a jittered grid, at rest but for small random velocities, under
+    gravity."""
+    import numpy as np
+
+    from gcrflow.engine.state import Material, Scene, Walls
+
+    rng = np.random.default_rng(seed)
+    r_min, r_max = 1.5e-3, 3.0e-3
+    cell = 2.0 * r_max * 1.05
+    cols = max(1, int(round(math.sqrt(particles / 1.5))))
+    rows = -(-particles // cols)
+    width, height = cols * cell, rows * cell * 1.2 + 2 * cell
+    i = np.arange(particles)
+    radius = rng.uniform(r_min, r_max, particles)
+    slack = cell / 2 - radius
+    x = (i % cols + 0.5) * cell + rng.uniform(-1, 1, particles) * slack
+    y = (i // cols + 0.5) * cell * 1.2 + cell + rng.uniform(-1, 1, particles) * slack
+    material = Material(kn=1e6, ks=5e5, friction=0.5, density=2650.0, wall_friction=0.3,
+                        damping_ratio=0.3, local_damping=0.1, gravity_y=-9.81)
+    corners = [(0, 0), (width, 0), (width, height), (0, height)]
+    walls = Walls.from_segments([(*corners[k], *corners[(k + 1) % 4]) for k in range(4)])
+    return Scene.from_arrays(
+        x, y, radius, material, (0.0, width, 0.0, height),
+        vx=rng.normal(0, 0.02, particles), vy=rng.normal(0, 0.02, particles), walls=walls,
+    )
+
+
+def cmd_demo(args, argv) -> int:
+    from gcrflow.io.provenance import provenance_attrs
+
+    scene = demo_scene(args.particles, args.seed)
+    log.info("demo: %d disks settling in a %.3g m x %.3g m box, %d steps", scene.count,
+             scene.box[1], scene.box[3], args.steps)
+    try:
+        result, wall_time = advance(scene, args.steps, label="demo")
+    except _engine_errors() as exc:
+        raise CLIError(f"demo: {exc}") from None
+    config = {"demo": {"particles": args.particles, "steps": args.steps, "seed": args.seed,
+                       "dt_factor": 0.2, "integrator": "verlet"}}
+    provenance = provenance_attrs(
+        _command_line(argv), config, args.seed, [], wall_time, args.steps,
+        title="gcrflow demo: polydisperse disks settled under gravity",
+        summary=f"{scene.count} polydisperse disks settled under gravity in a box of 4 walls "
+                "by the gcrflow DEM engine: final state, contacts, wall forces, stress.",
+    )
+    _write_output(result, args.out, provenance)
+    log.info("wrote %s: %s", args.out, _summary(result))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time (pytest swaps it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+def _setup_logging(quiet: bool) -> None:
+    if not log.handlers:
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("gcrflow: %(message)s"))
+        log.addHandler(handler)
+        log.propagate = False
+    log.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``gcrflow`` command; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version
+            return int(exc.code or 0)
+        _setup_logging(args.quiet)
+        return args.func(args, argv)
+    except CLIError as exc:
+        print(f"gcrflow: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("gcrflow: interrupted, nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except _Terminated:
+        print("gcrflow: terminated, nothing written", file=sys.stderr)
+        return EXIT_TERMINATED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

@@ -1,0 +1,1 @@
+"""Sample builders: initial particle assemblies (see ``gcrflow.sample.dense``)."""

@@ -1,0 +1,393 @@
+"""Dense periodic packings of polydisperse frictional disks, built in O(N).
+
+:func:`dense_periodic_packing` places ``n`` disks at random in a square periodic box sized for
+the requested packing fraction (disk area over box area) and removes the overlaps of that
+random placement by minimising the elastic energy of the engine's normal spring,
+``sum over touching pairs of kn (r_i + r_j - |x_i - x_j|)^2 / 2``, with FIRE (Bitzek et al.
+2006, with the corrections of Guenole et al. 2020: semi-implicit Euler, half-step back-off).
+This is the jamming protocol of O'Hern et al. (2003): at a packing fraction above the
+frictionless jamming point (about 0.84 for these polydisperse disks) the minimum is a jammed,
+statically balanced network with about 4 contacts per disk (rattlers included in the count)
+and overlaps that grow with the distance to the jamming point; below it the overlaps vanish
+and so do the contacts.
+
+The result is a force-balanced :class:`~gcrflow.engine.state.Scene` under the engine's law,
+for any friction: the contact history is empty (no shear spring is loaded), so the shear
+forces are zero and the frictionless balance holds as it is. Velocities are zero.
+
+Cost: cell list and Verlet list with a skin, every step O(N), Numba-parallel; about
+10^4 FIRE iterations for tens of thousands of disks (seconds per 10^4 disks on one core).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from gcrflow.engine.state import Material, Scene
+
+__all__ = ["PackingReport", "dense_periodic_packing", "packing_report"]
+
+
+# --------------------------------------------------------------------------------------------
+# neighbour search: square cells, full Verlet list (each pair listed from both ends, so the
+# force loop writes only its own particle and runs in parallel without atomics)
+# --------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, error_model="numpy")
+def _wrap(d, length):
+    return d - length * np.floor(d / length + 0.5)
+
+
+@njit(cache=True, error_model="numpy")
+def _bin(pos, lx, ly, cell):
+    ncx = max(1, int(lx / cell))
+    ncy = max(1, int(ly / cell))
+    sx = lx / ncx
+    sy = ly / ncy
+    n = pos.shape[0]
+    cell_of = np.empty(n, np.int64)
+    counts = np.zeros(ncx * ncy + 1, np.int64)
+    for i in range(n):
+        cx = int(np.floor(pos[i, 0] / sx)) % ncx
+        cy = int(np.floor(pos[i, 1] / sy)) % ncy
+        c = cy * ncx + cx
+        cell_of[i] = c
+        counts[c + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    items = np.empty(n, np.int64)
+    for i in range(n):
+        c = cell_of[i]
+        items[fill[c]] = i
+        fill[c] += 1
+    return ncx, ncy, start, items, cell_of
+
+
+@njit(cache=True, error_model="numpy")
+def _scan(i, pos, radius, lx, ly, skin, grid, out, base, write):
+    ncx, ncy, start, items, cell_of = grid
+    cx0 = cell_of[i] % ncx
+    cy0 = cell_of[i] // ncx
+    cells = np.empty(9, np.int64)
+    m = 0
+    for oy in range(-1, 2):
+        for ox in range(-1, 2):
+            c = ((cy0 + oy) % ncy) * ncx + (cx0 + ox) % ncx
+            seen = False
+            for q in range(m):
+                if cells[q] == c:
+                    seen = True
+            if not seen:
+                cells[m] = c
+                m += 1
+    k = 0
+    for q in range(m):
+        c = cells[q]
+        for t in range(start[c], start[c + 1]):
+            j = items[t]
+            if j == i:
+                continue
+            dx = _wrap(pos[i, 0] - pos[j, 0], lx)
+            dy = _wrap(pos[i, 1] - pos[j, 1], ly)
+            cut = radius[i] + radius[j] + skin
+            if dx * dx + dy * dy < cut * cut:
+                if write:
+                    out[base + k] = j
+                k += 1
+    return k
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _full_list(pos, radius, lx, ly, skin, cell):
+    n = pos.shape[0]
+    grid = _bin(pos, lx, ly, cell)
+    counts = np.zeros(n + 1, np.int64)
+    dummy = np.empty(0, np.int64)
+    for i in prange(n):
+        counts[i + 1] = _scan(i, pos, radius, lx, ly, skin, grid, dummy, 0, False)
+    row = np.cumsum(counts)
+    nbr = np.empty(row[n], np.int64)
+    for i in prange(n):
+        _scan(i, pos, radius, lx, ly, skin, grid, nbr, row[i], True)
+    return row, nbr
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _overlap_forces(pos, radius, row, nbr, lx, ly, force):
+    """Net force of unit-stiffness overlaps; returns (largest overlap / smaller radius,
+    touching pairs counted from both ends)."""
+    n = pos.shape[0]
+    worst = 0.0
+    touching = 0
+    for i in prange(n):
+        fx = 0.0
+        fy = 0.0
+        for k in range(row[i], row[i + 1]):
+            j = nbr[k]
+            dx = _wrap(pos[i, 0] - pos[j, 0], lx)
+            dy = _wrap(pos[i, 1] - pos[j, 1], ly)
+            rs = radius[i] + radius[j]
+            d2 = dx * dx + dy * dy
+            if d2 < rs * rs:
+                r = np.sqrt(d2)
+                ov = rs - r
+                if r > 0.0:
+                    fx += ov * dx / r
+                    fy += ov * dy / r
+                worst = max(worst, ov / min(radius[i], radius[j]))
+                touching += 1
+        force[i, 0] = fx
+        force[i, 1] = fy
+    return worst, touching
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_iter, log,
+          n_delay=5, alpha0=0.1):
+    """FIRE minimisation of the overlap energy (unit stiffness and mass); ``pos`` in place.
+
+    Stops when the RMS net force falls below ``f_tol``. Every ``log.shape[0]``-th part of
+    ``max_iter`` a row (iteration, max force, RMS force, contacts) goes to ``log``.
+    Returns (iterations, RMS net force, largest overlap ratio, contacts, rebuilds).
+    """
+    n = pos.shape[0]
+    f_inc = 1.1
+    f_dec = 0.5
+    f_alpha = 0.99
+    dt_min = 0.02 * dt0
+    vel = np.zeros((n, 2))
+    force = np.zeros((n, 2))
+    ref = pos.copy()
+    row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
+    rebuilds = 1
+    worst, touching = _overlap_forces(pos, radius, row, nbr, lx, ly, force)
+    dt = dt0
+    alpha = alpha0
+    n_pos = 0
+    it = 0
+    f_rms = 0.0
+    log_every = max(1, max_iter // max(1, log.shape[0]))
+    while it < max_iter:
+        f_max2 = 0.0
+        f_sum2 = 0.0
+        for i in prange(n):
+            f_max2 = max(f_max2, force[i, 0] ** 2 + force[i, 1] ** 2)
+            f_sum2 += force[i, 0] ** 2 + force[i, 1] ** 2
+        f_rms = np.sqrt(f_sum2 / n)
+        if it % log_every == 0 and it // log_every < log.shape[0]:
+            row_log = it // log_every
+            log[row_log, 0] = it
+            log[row_log, 1] = np.sqrt(f_max2)
+            log[row_log, 2] = f_rms
+            log[row_log, 3] = touching // 2
+        if f_rms < f_tol:
+            break
+        power = 0.0
+        for i in prange(n):
+            power += force[i, 0] * vel[i, 0] + force[i, 1] * vel[i, 1]
+        if power > 0.0:
+            n_pos += 1
+            if n_pos > n_delay:
+                dt = min(dt * f_inc, dt_max)
+                alpha *= f_alpha
+        else:
+            n_pos = 0
+            dt = max(dt * f_dec, dt_min)
+            alpha = alpha0
+            for i in prange(n):
+                pos[i, 0] -= 0.5 * dt * vel[i, 0]
+                pos[i, 1] -= 0.5 * dt * vel[i, 1]
+                vel[i, 0] = 0.0
+                vel[i, 1] = 0.0
+        v2 = 0.0
+        f2 = 0.0
+        for i in prange(n):
+            vel[i, 0] += dt * force[i, 0]
+            vel[i, 1] += dt * force[i, 1]
+            v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
+            f2 += force[i, 0] ** 2 + force[i, 1] ** 2
+        mix = alpha * np.sqrt(v2 / f2) if f2 > 0.0 else 0.0
+        travel2 = 0.0
+        for i in prange(n):
+            vx = (1.0 - alpha) * vel[i, 0] + mix * force[i, 0]
+            vy = (1.0 - alpha) * vel[i, 1] + mix * force[i, 1]
+            step = dt * np.sqrt(vx * vx + vy * vy)
+            if step > max_step:
+                vx *= max_step / step
+                vy *= max_step / step
+            vel[i, 0] = vx
+            vel[i, 1] = vy
+            pos[i, 0] += dt * vx
+            pos[i, 1] += dt * vy
+            travel2 = max(travel2, (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2)
+        if travel2 > 0.25 * skin * skin:
+            for i in prange(n):
+                pos[i, 0] -= lx * np.floor(pos[i, 0] / lx)
+                pos[i, 1] -= ly * np.floor(pos[i, 1] / ly)
+                ref[i, 0] = pos[i, 0]
+                ref[i, 1] = pos[i, 1]
+            row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
+            rebuilds += 1
+        worst, touching = _overlap_forces(pos, radius, row, nbr, lx, ly, force)
+        it += 1
+    for i in prange(n):
+        pos[i, 0] -= lx * np.floor(pos[i, 0] / lx)
+        pos[i, 1] -= ly * np.floor(pos[i, 1] / ly)
+        # a value a hair below lx can round up to lx itself
+        if pos[i, 0] >= lx:
+            pos[i, 0] = 0.0
+        if pos[i, 1] >= ly:
+            pos[i, 1] = 0.0
+    return it, f_rms, worst, touching // 2, rebuilds
+
+
+# --------------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PackingReport:
+    """Contact statistics of a packing (pairs with centre distance below the radius sum)."""
+
+    contacts: int
+    coordination: float  # 2 contacts / disks, rattlers included
+    rattlers: int  # disks with fewer than 2 contacts
+    mechanical_coordination: float  # rattlers excluded
+    max_overlap: float  # largest overlap over the smaller radius
+    mean_overlap: float  # mean overlap over the mean radius of the pair
+    packing_fraction: float
+
+
+def packing_report(scene: Scene) -> PackingReport:
+    """Coordination and overlaps of a periodic (or bounded) disk scene, O(N)."""
+    pos = np.ascontiguousarray(scene.pos, dtype=np.float64)
+    radius = np.ascontiguousarray(scene.radius, dtype=np.float64)
+    xmin, xmax, ymin, ymax = scene.box
+    lx = (xmax - xmin) if scene.periodic[0] else 4.0 * (xmax - xmin + radius.max())
+    ly = (ymax - ymin) if scene.periodic[1] else 4.0 * (ymax - ymin + radius.max())
+    shifted = pos - np.array([xmin, ymin])
+    row, nbr = _full_list(shifted, radius, lx, ly, 0.0, 2.0 * float(radius.max()))
+    i = np.repeat(np.arange(pos.shape[0]), np.diff(row))
+    keep = i < nbr
+    i, j = i[keep], nbr[keep]
+    d = shifted[i] - shifted[j]
+    d[:, 0] -= lx * np.floor(d[:, 0] / lx + 0.5)
+    d[:, 1] -= ly * np.floor(d[:, 1] / ly + 0.5)
+    dist = np.hypot(d[:, 0], d[:, 1])
+    touch = dist < radius[i] + radius[j]
+    i, j, dist = i[touch], j[touch], dist[touch]
+    overlap = radius[i] + radius[j] - dist
+    z = np.bincount(i, minlength=pos.shape[0]) + np.bincount(j, minlength=pos.shape[0])
+    rattler = z < 2
+    n_mech = int(np.count_nonzero(~rattler))
+    contacts_mech = int(np.count_nonzero(~rattler[i] & ~rattler[j]))
+    return PackingReport(
+        contacts=int(i.size),
+        coordination=2.0 * i.size / max(pos.shape[0], 1),
+        rattlers=int(np.count_nonzero(rattler)),
+        mechanical_coordination=2.0 * contacts_mech / max(n_mech, 1),
+        max_overlap=float(np.max(overlap / np.minimum(radius[i], radius[j]), initial=0.0)),
+        mean_overlap=float(np.mean(2.0 * overlap / (radius[i] + radius[j]))) if i.size else 0.0,
+        packing_fraction=float(np.pi * np.sum(radius**2) / scene.area),
+    )
+
+
+def dense_periodic_packing(
+    n: int,
+    d_min: float,
+    d_max: float,
+    packing_fraction: float,
+    kn: float,
+    friction: float,
+    seed: int = 0,
+    *,
+    ks: float | None = None,
+    density: float = 2650.0,
+    force_tolerance: float = 1e-6,
+    max_iterations: int = 200_000,
+    origin: tuple[float, float] = (0.0, 0.0),
+    threads: int | None = None,
+) -> Scene:
+    """A jammed periodic packing of ``n`` disks, diameters uniform in [d_min, d_max].
+
+    The square periodic box has side ``sqrt(sum(pi r^2) / packing_fraction)`` and its lower
+    left corner at ``origin``. Random placement is relaxed by FIRE until the largest net
+    force on a disk falls below ``force_tolerance * kn * mean diameter`` (the default 1e-6
+    is about 1e-3 of the mean contact force at packing fraction 0.85) or ``max_iterations``.
+    Material: ``kn``, ``ks`` (default kn / 2), ``friction``, ``density``; no damping.
+    The returned scene has zero velocities and an empty contact history. Deterministic for
+    a given ``seed`` (positions to floating-point reduction order across thread counts).
+    """
+    if int(n) != n or n < 2:
+        raise ValueError(f"n must be an integer >= 2, got {n!r}")
+    n = int(n)
+    if not (np.isfinite(d_min) and np.isfinite(d_max) and 0 < d_min <= d_max):
+        raise ValueError(f"diameters need 0 < d_min <= d_max, got {d_min!r}, {d_max!r}")
+    if not (0 < packing_fraction < 0.9069):
+        raise ValueError(
+            f"packing_fraction must be in (0, 0.9069) (hexagonal limit), got {packing_fraction!r}"
+        )
+    if not (force_tolerance > 0):
+        raise ValueError(f"force_tolerance must be > 0, got {force_tolerance!r}")
+    ks = kn / 2.0 if ks is None else ks
+    material = Material(kn=float(kn), ks=float(ks), friction=float(friction),
+                        density=float(density))
+    material.validate()
+
+    rng = np.random.default_rng(seed)
+    radius = 0.5 * rng.uniform(d_min, d_max, n)
+    if d_min == d_max:
+        radius[:] = 0.5 * d_min
+    length = float(np.sqrt(np.pi * np.sum(radius**2) / packing_fraction))
+    # the engine needs the periodic length above 2 x (largest diameter + skin)
+    if length <= 2.0 * (d_max + 0.3 * float(np.mean(radius))):
+        raise ValueError(
+            f"{n} disks make a box of side {length:.4g} m, too small for periodicity with "
+            f"diameters up to {d_max:.4g} m; use more disks"
+        )
+    pos = np.ascontiguousarray(rng.uniform(0.0, length, (n, 2)))
+    d_mean = 2.0 * float(np.mean(radius))
+    skin = 0.3 * d_mean
+    cell = 2.0 * float(radius.max()) + skin
+    # unit mass and stiffness: omega_max^2 <= 2 k Z / m, stable for dt < 2 / omega_max
+    dt0 = 0.05
+    dt_max = 0.25
+
+    import numba
+
+    previous = numba.get_num_threads()
+    if threads is not None:
+        numba.set_num_threads(threads)
+    try:
+        iterations, f_max, worst, contacts, _ = _fire(
+            pos, radius, length, length, skin, cell, dt0, dt_max, 0.05 * float(radius.min()),
+            force_tolerance * d_mean, int(max_iterations),
+        )
+    finally:
+        numba.set_num_threads(previous)
+    if f_max >= force_tolerance * d_mean:
+        warnings.warn(
+            f"dense_periodic_packing: FIRE stopped after {iterations} iterations with a net "
+            f"force of {f_max / d_mean:.3g} kn d_mean (tolerance {force_tolerance:g})",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    if contacts < n:
+        warnings.warn(
+            f"dense_periodic_packing: only {contacts} contacts for {n} disks at packing "
+            f"fraction {packing_fraction:g}: below jamming (about 0.84 for these disks) the "
+            "relaxed packing is loose",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    x0, y0 = origin
+    return Scene.from_arrays(
+        pos[:, 0] + x0, pos[:, 1] + y0, radius, material,
+        (x0, x0 + length, y0, y0 + length), periodic=(True, True),
+    )
