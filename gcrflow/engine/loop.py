@@ -30,7 +30,7 @@ from .neighbors import (
     build_wall_pairs,
     transpose_pairs,
 )
-from .optional import bond_broken, carried1, carried2, clump_centres, zeros_if
+from .optional import bond_arrays, bond_broken, carried1, carried2, clump_centres, zeros_if
 from .pair_forces import bond_of_pairs, gather_forces, pair_forces
 from .timestep import stiffness_bound
 from .walls import add_wall_forces, move_walls, servo_velocities, wall_forces
@@ -143,9 +143,11 @@ def compute_forces(particles, clumps, walls, bonds, nb, wnb, force, torque, phys
     row_start, pair_j, tr_start, tr_pair, pair_bond, shear, rolling, pair_f, pair_t, pair_fn, \
         ref_pos = nb
     law, wall_law, period, gravity, alpha, max_overlap = physics
+    rest, shear_b, broken, break_step, break_x, break_y = bond_arrays(bonds)
     too_deep, broke = pair_forces(
-        pos, vel, omega, radius, inv_mass, row_start, pair_j, shear, rolling, pair_bond, bonds,
-        law, period, dt, update, step, max_overlap, pair_f, pair_t, pair_fn,
+        pos, vel, omega, radius, inv_mass, row_start, pair_j, shear, rolling, pair_bond, rest,
+        shear_b, broken, break_step, break_x, break_y, law, period, dt, update, step,
+        max_overlap, pair_f, pair_t, pair_fn,
     )
     gather_forces(row_start, tr_start, tr_pair, pair_f, pair_t, force, torque)
     work = 0.0

@@ -93,3 +93,15 @@ def _bond_broken(bonds):
     if _absent(bonds):
         return lambda bonds: None
     return lambda bonds: bonds[2]
+
+
+def bond_arrays(bonds):
+    """(rest, shear, broken, break_step, break_x, break_y), all None without bonds."""
+    return (None,) * 6 if bonds is None else bonds
+
+
+@overload(bond_arrays)
+def _bond_arrays(bonds):
+    if _absent(bonds):
+        return lambda bonds: (None, None, None, None, None, None)
+    return lambda bonds: bonds

@@ -27,13 +27,16 @@ BOND_SHEAR = 2
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def pair_forces(
-    pos, vel, omega, radius, inv_mass, row_start, pair_j, shear, rolling, pair_bond, bonds,
-    law, period, dt, update, step, max_overlap, pair_f, pair_t, pair_fn,
+    pos, vel, omega, radius, inv_mass, row_start, pair_j, shear, rolling, pair_bond, rest,
+    shear_b, broken, break_step, break_x, break_y, law, period, dt, update, step, max_overlap,
+    pair_f, pair_t, pair_fn,
 ):
     """Forces of every listed pair; returns (pairs over the overlap limit, bonds broken).
 
     ``law`` = (kn, ks, mu, zeta or None, mu_r, kr_factor, bond_kn, bond_ks, bond_tensile,
-    bond_shear); ``bonds`` = (rest, shear, broken, break_step, break_x, break_y) or None.
+    bond_shear); the bond arrays (rest ... break_y) are all None in a scene without bonds.
+    Arrays are separate arguments, not a tuple unpacked in the parallel loop: Numba's parfor
+    lowering loses writes made through such unpacked arrays.
     """
     kn, ks, mu, zeta, mu_r, kr_factor, kn_b, ks_b, t_b, s_b = law
     n = pos.shape[0]
@@ -55,9 +58,8 @@ def pair_forces(
                 omi = omega[i]
                 omj = omega[j]
             meff = 1.0 / (inv_mass[i] + inv_mass[j])
-            if bonds is not None and pair_bond[k] >= 0 and bonds[2][pair_bond[k]] == 0:
+            if rest is not None and pair_bond[k] >= 0 and broken[pair_bond[k]] == 0:
                 b = pair_bond[k]
-                rest, shear_b, broken, break_step, break_x, break_y = bonds
                 r = np.sqrt(rsq)
                 rinv = 1.0 / r
                 rsqinv = rinv * rinv

@@ -186,6 +186,8 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -
     if not (skin >= 0 and np.isfinite(skin)):
         raise ValueError(f"neighbour skin must be >= 0, got {skin!r}")
     cell_size = 2.0 * float(radius.max(initial=0.0)) + skin
+    # a sparse scene in a large box: coarser cells, so the grid stays O(N)
+    cell_size = max(cell_size, np.sqrt((xmax - xmin) * (ymax - ymin) / (4.0 * n)))
     for axis, length in (("x", lx), ("y", ly)):
         if length and length <= 2.0 * cell_size:
             raise ValueError(
@@ -314,11 +316,15 @@ def run(
             )
         damp = np.sqrt(1.0 + zeta * zeta) - zeta
         lambda_limit = (2.0 * damp / dt) ** 2
+        # Verlet's energy oscillates by up to 1 / (1 - (dt/dt_c)^2) of a stable system's
+        # energy; growth beyond that plus the tolerance is an instability
+        ratio = min(dt / dt_c, 0.999) if np.isfinite(dt_c) else 0.0
+        energy_allowance = energy_tolerance + 1.0 / (1.0 - ratio * ratio) - 1.0
         status, step, particle, value, nb, wnb, rebuilds = loop.advance(
             int(steps), int(scene.step), float(dt), INTEGRATORS[integrator], prep.particles,
             prep.clumps, prep.walls, prep.bonds, prep.bond_ends, prep.nb, prep.wnb,
             prep.geometry, prep.physics, prep.springs, prep.rotation, lambda_limit,
-            int(energy_every), float(energy_tolerance),
+            int(energy_every), float(energy_allowance),
         )
         if status != guards.OK:
             raise SimulationError(status, int(step), int(particle),

@@ -78,7 +78,10 @@ class Walls:
     def from_segments(cls, segments, velocities=None) -> Walls:
         seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
         n = seg.shape[0]
-        vel = np.zeros((n, 2)) if velocities is None else np.asarray(velocities, float).reshape(n, 2)
+        if velocities is None:
+            vel = np.zeros((n, 2))
+        else:
+            vel = np.asarray(velocities, float).reshape(n, 2)
         return cls(
             p0=np.ascontiguousarray(seg[:, 0:2]),
             p1=np.ascontiguousarray(seg[:, 2:4]),
@@ -210,7 +213,9 @@ class Scene:
 
         scene = cls(
             pos=np.ascontiguousarray(np.stack([x, np.asarray(y, np.float64).ravel()], 1)),
-            vel=np.ascontiguousarray(np.stack([col(vx, np.float64, 0.0), col(vy, np.float64, 0.0)], 1)),
+            vel=np.ascontiguousarray(
+                np.stack([col(vx, np.float64, 0.0), col(vy, np.float64, 0.0)], 1)
+            ),
             omega=col(omega, np.float64, 0.0),
             radius=col(radius, np.float64, 0.0),
             clump=col(clump, np.int32, -1),
@@ -250,6 +255,8 @@ class Scene:
             arr = getattr(self, name)
             if arr.shape != shape:
                 raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+        if n == 0:
+            raise ValueError("a scene needs at least one particle")
         for name in ("pos", "vel", "omega", "radius"):
             arr = getattr(self, name)
             bad = np.flatnonzero(~np.isfinite(arr.reshape(n, -1)).all(axis=1))
@@ -264,10 +271,14 @@ class Scene:
         # periodic directions wrap, so only bounded directions must contain the centres
         out_x = (self.pos[:, 0] < xmin) | (self.pos[:, 0] > xmax)
         out_y = (self.pos[:, 1] < ymin) | (self.pos[:, 1] > ymax)
-        outside = np.flatnonzero((out_x & (not self.periodic[0])) | (out_y & (not self.periodic[1])))
+        outside = np.flatnonzero(
+            (out_x & (not self.periodic[0])) | (out_y & (not self.periodic[1]))
+        )
         if outside.size:
             k = outside[0]
-            raise ValueError(f"particle {k} at {tuple(self.pos[k])} lies outside the box {self.box}")
+            raise ValueError(
+                f"particle {k} at {tuple(self.pos[k])} lies outside the box {self.box}"
+            )
         if n and (self.clump.min() < -1):
             raise ValueError(f"clump index must be >= -1, got {self.clump.min()}")
         self.material.validate()

@@ -58,7 +58,9 @@ def stiffness_bound(
             cy = pos[i, 1] - dy * w
             ani, ati = _levers(i, cx, cy, radius, clump, com)
             anj, atj = _levers(j, cx, cy, radius, clump, com)
-            contrib = k_n * (inv_mass[i] + ani * inv_inertia[i] + inv_mass[j] + anj * inv_inertia[j])
+            contrib = k_n * (
+                inv_mass[i] + ani * inv_inertia[i] + inv_mass[j] + anj * inv_inertia[j]
+            )
             if rotation:
                 contrib += k_s * (
                     inv_mass[i] + ati * inv_inertia[i] + inv_mass[j] + atj * inv_inertia[j]

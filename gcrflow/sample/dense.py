@@ -15,8 +15,8 @@ The result is a force-balanced :class:`~gcrflow.engine.state.Scene` under the en
 for any friction: the contact history is empty (no shear spring is loaded), so the shear
 forces are zero and the frictionless balance holds as it is. Velocities are zero.
 
-Cost: cell list and Verlet list with a skin, every step O(N), Numba-parallel; about
-10^4 FIRE iterations for tens of thousands of disks (seconds per 10^4 disks on one core).
+Cost: cell list and Verlet list with a skin, O(N) per iteration, Numba-parallel; the
+number of FIRE iterations grows slowly with N (about 10^4 for 10^4 disks at 1e-3 balance).
 """
 
 from __future__ import annotations
@@ -117,20 +117,38 @@ def _full_list(pos, radius, lx, ly, skin, cell):
     return row, nbr
 
 
+@njit(cache=True, error_model="numpy")
+def _near(d, length):
+    """Minimum image of a separation known to be shorter than 1.5 periods."""
+    if d > 0.5 * length:
+        return d - length
+    if d < -0.5 * length:
+        return d + length
+    return d
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
-def _overlap_forces(pos, radius, row, nbr, lx, ly, force):
-    """Net force of unit-stiffness overlaps; returns (largest overlap / smaller radius,
-    touching pairs counted from both ends)."""
+def _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force):
+    """Net force of unit-stiffness overlaps, written to ``force``.
+
+    Returns (largest overlap / smaller radius, touching pairs, sum of their overlaps (both
+    counted from both ends), largest squared net force, sum of squared net forces, power
+    F . v).
+    """
     n = pos.shape[0]
     worst = 0.0
     touching = 0
+    total = 0.0
+    f_max2 = 0.0
+    f_sum2 = 0.0
+    power = 0.0
     for i in prange(n):
         fx = 0.0
         fy = 0.0
         for k in range(row[i], row[i + 1]):
             j = nbr[k]
-            dx = _wrap(pos[i, 0] - pos[j, 0], lx)
-            dy = _wrap(pos[i, 1] - pos[j, 1], ly)
+            dx = _near(pos[i, 0] - pos[j, 0], lx)
+            dy = _near(pos[i, 1] - pos[j, 1], ly)
             rs = radius[i] + radius[j]
             d2 = dx * dx + dy * dy
             if d2 < rs * rs:
@@ -141,19 +159,72 @@ def _overlap_forces(pos, radius, row, nbr, lx, ly, force):
                     fy += ov * dy / r
                 worst = max(worst, ov / min(radius[i], radius[j]))
                 touching += 1
+                total += ov
         force[i, 0] = fx
         force[i, 1] = fy
-    return worst, touching
+        f2 = fx * fx + fy * fy
+        f_max2 = max(f_max2, f2)
+        f_sum2 += f2
+        power += fx * vel[i, 0] + fy * vel[i, 1]
+    return worst, touching, total, f_max2, f_sum2, power
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
+def _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step):
+    """One FIRE move: optional half-step back-off and stop, kick, mixing, capped drift.
+
+    Returns (sum of squared velocities, largest squared travel since ``ref``)."""
+    n = pos.shape[0]
+    v2 = 0.0
+    travel2 = 0.0
+    for i in prange(n):
+        vx = vel[i, 0]
+        vy = vel[i, 1]
+        if back:
+            pos[i, 0] -= 0.5 * dt * vx
+            pos[i, 1] -= 0.5 * dt * vy
+            vx = 0.0
+            vy = 0.0
+        vx += dt * force[i, 0]
+        vy += dt * force[i, 1]
+        vx = (1.0 - alpha) * vx + mix * force[i, 0]
+        vy = (1.0 - alpha) * vy + mix * force[i, 1]
+        step = dt * np.sqrt(vx * vx + vy * vy)
+        if step > max_step:
+            vx *= max_step / step
+            vy *= max_step / step
+        vel[i, 0] = vx
+        vel[i, 1] = vy
+        pos[i, 0] += dt * vx
+        pos[i, 1] += dt * vy
+        v2 += vx * vx + vy * vy
+        travel2 = max(travel2, (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2)
+    return v2, travel2
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _wrap_all(pos, ref, lx, ly):
+    for i in prange(pos.shape[0]):
+        pos[i, 0] -= lx * np.floor(pos[i, 0] / lx)
+        pos[i, 1] -= ly * np.floor(pos[i, 1] / ly)
+        # a value a hair below zero wraps to exactly the period
+        if pos[i, 0] >= lx:
+            pos[i, 0] = 0.0
+        if pos[i, 1] >= ly:
+            pos[i, 1] = 0.0
+        ref[i, 0] = pos[i, 0]
+        ref[i, 1] = pos[i, 1]
+
+
+@njit(cache=True, error_model="numpy")
 def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_iter, log,
           n_delay=5, alpha0=0.1):
     """FIRE minimisation of the overlap energy (unit stiffness and mass); ``pos`` in place.
 
-    Stops when the RMS net force falls below ``f_tol``. Every ``log.shape[0]``-th part of
-    ``max_iter`` a row (iteration, max force, RMS force, contacts) goes to ``log``.
-    Returns (iterations, RMS net force, largest overlap ratio, contacts, rebuilds).
+    Stops when the RMS net force falls below ``f_tol`` times the mean contact force. Every
+    ``max_iter // log.shape[0]`` iterations a row (iteration, max force, RMS force, contacts)
+    goes to ``log``. Returns (iterations, RMS net force over the mean contact force, largest
+    overlap ratio, contacts, rebuilds).
     """
     n = pos.shape[0]
     f_inc = 1.1
@@ -162,34 +233,30 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
     dt_min = 0.02 * dt0
     vel = np.zeros((n, 2))
     force = np.zeros((n, 2))
-    ref = pos.copy()
+    ref = np.empty((n, 2))
+    _wrap_all(pos, ref, lx, ly)
     row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
     rebuilds = 1
-    worst, touching = _overlap_forces(pos, radius, row, nbr, lx, ly, force)
     dt = dt0
     alpha = alpha0
     n_pos = 0
     it = 0
-    f_rms = 0.0
+    v2 = 0.0
     log_every = max(1, max_iter // max(1, log.shape[0]))
-    while it < max_iter:
-        f_max2 = 0.0
-        f_sum2 = 0.0
-        for i in prange(n):
-            f_max2 = max(f_max2, force[i, 0] ** 2 + force[i, 1] ** 2)
-            f_sum2 += force[i, 0] ** 2 + force[i, 1] ** 2
+    while True:
+        worst, touching, total, f_max2, f_sum2, power = _overlap_forces(
+            pos, vel, radius, row, nbr, lx, ly, force
+        )
         f_rms = np.sqrt(f_sum2 / n)
         if it % log_every == 0 and it // log_every < log.shape[0]:
-            row_log = it // log_every
-            log[row_log, 0] = it
-            log[row_log, 1] = np.sqrt(f_max2)
-            log[row_log, 2] = f_rms
-            log[row_log, 3] = touching // 2
-        if f_rms < f_tol:
+            k = it // log_every
+            log[k, 0] = it
+            log[k, 1] = np.sqrt(f_max2)
+            log[k, 2] = f_rms
+            log[k, 3] = touching // 2
+        if touching == 0 or f_rms < f_tol * total / touching or it >= max_iter:
             break
-        power = 0.0
-        for i in prange(n):
-            power += force[i, 0] * vel[i, 0] + force[i, 1] * vel[i, 1]
+        back = False
         if power > 0.0:
             n_pos += 1
             if n_pos > n_delay:
@@ -199,51 +266,22 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
             n_pos = 0
             dt = max(dt * f_dec, dt_min)
             alpha = alpha0
-            for i in prange(n):
-                pos[i, 0] -= 0.5 * dt * vel[i, 0]
-                pos[i, 1] -= 0.5 * dt * vel[i, 1]
-                vel[i, 0] = 0.0
-                vel[i, 1] = 0.0
-        v2 = 0.0
-        f2 = 0.0
-        for i in prange(n):
-            vel[i, 0] += dt * force[i, 0]
-            vel[i, 1] += dt * force[i, 1]
-            v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
-            f2 += force[i, 0] ** 2 + force[i, 1] ** 2
-        mix = alpha * np.sqrt(v2 / f2) if f2 > 0.0 else 0.0
-        travel2 = 0.0
-        for i in prange(n):
-            vx = (1.0 - alpha) * vel[i, 0] + mix * force[i, 0]
-            vy = (1.0 - alpha) * vel[i, 1] + mix * force[i, 1]
-            step = dt * np.sqrt(vx * vx + vy * vy)
-            if step > max_step:
-                vx *= max_step / step
-                vy *= max_step / step
-            vel[i, 0] = vx
-            vel[i, 1] = vy
-            pos[i, 0] += dt * vx
-            pos[i, 1] += dt * vy
-            travel2 = max(travel2, (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2)
+            back = True
+            v2 = 0.0
+            power = 0.0
+        # |v + dt F|^2 from the sums, so the mixing needs no extra pass over the particles
+        vk2 = max(v2 + 2.0 * dt * power + dt * dt * f_sum2, 0.0)
+        mix = alpha * np.sqrt(vk2 / f_sum2) if f_sum2 > 0.0 else 0.0
+        v2, travel2 = _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step)
         if travel2 > 0.25 * skin * skin:
-            for i in prange(n):
-                pos[i, 0] -= lx * np.floor(pos[i, 0] / lx)
-                pos[i, 1] -= ly * np.floor(pos[i, 1] / ly)
-                ref[i, 0] = pos[i, 0]
-                ref[i, 1] = pos[i, 1]
+            _wrap_all(pos, ref, lx, ly)
             row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
             rebuilds += 1
-        worst, touching = _overlap_forces(pos, radius, row, nbr, lx, ly, force)
         it += 1
-    for i in prange(n):
-        pos[i, 0] -= lx * np.floor(pos[i, 0] / lx)
-        pos[i, 1] -= ly * np.floor(pos[i, 1] / ly)
-        # a value a hair below lx can round up to lx itself
-        if pos[i, 0] >= lx:
-            pos[i, 0] = 0.0
-        if pos[i, 1] >= ly:
-            pos[i, 1] = 0.0
-    return it, f_rms, worst, touching // 2, rebuilds
+    _wrap_all(pos, ref, lx, ly)
+    mean_force = total / touching if touching else 0.0
+    ratio = f_rms / mean_force if touching else 0.0
+    return it, ratio, worst, touching // 2, rebuilds
 
 
 # --------------------------------------------------------------------------------------------
@@ -309,20 +347,21 @@ def dense_periodic_packing(
     *,
     ks: float | None = None,
     density: float = 2650.0,
-    force_tolerance: float = 1e-6,
-    max_iterations: int = 200_000,
+    balance: float = 1e-3,
+    max_iterations: int = 50_000,
     origin: tuple[float, float] = (0.0, 0.0),
     threads: int | None = None,
 ) -> Scene:
     """A jammed periodic packing of ``n`` disks, diameters uniform in [d_min, d_max].
 
     The square periodic box has side ``sqrt(sum(pi r^2) / packing_fraction)`` and its lower
-    left corner at ``origin``. Random placement is relaxed by FIRE until the largest net
-    force on a disk falls below ``force_tolerance * kn * mean diameter`` (the default 1e-6
-    is about 1e-3 of the mean contact force at packing fraction 0.85) or ``max_iterations``.
+    left corner at ``origin``. The random placement is relaxed by FIRE until the RMS net
+    force on the disks falls below ``balance`` times the mean contact force (the "mean
+    unbalanced force ratio" of PFC practice), or after ``max_iterations`` (with a warning).
     Material: ``kn``, ``ks`` (default kn / 2), ``friction``, ``density``; no damping.
     The returned scene has zero velocities and an empty contact history. Deterministic for
-    a given ``seed`` (positions to floating-point reduction order across thread counts).
+    a given ``seed`` up to the floating-point order of the parallel sums (thread count).
+    A packing fraction below jamming (about 0.84) gives a loose packing and a warning.
     """
     if int(n) != n or n < 2:
         raise ValueError(f"n must be an integer >= 2, got {n!r}")
@@ -333,8 +372,8 @@ def dense_periodic_packing(
         raise ValueError(
             f"packing_fraction must be in (0, 0.9069) (hexagonal limit), got {packing_fraction!r}"
         )
-    if not (force_tolerance > 0):
-        raise ValueError(f"force_tolerance must be > 0, got {force_tolerance!r}")
+    if not (balance > 0):
+        raise ValueError(f"balance must be > 0, got {balance!r}")
     ks = kn / 2.0 if ks is None else ks
     material = Material(kn=float(kn), ks=float(ks), friction=float(friction),
                         density=float(density))
@@ -355,9 +394,11 @@ def dense_periodic_packing(
     d_mean = 2.0 * float(np.mean(radius))
     skin = 0.3 * d_mean
     cell = 2.0 * float(radius.max()) + skin
-    # unit mass and stiffness: omega_max^2 <= 2 k Z / m, stable for dt < 2 / omega_max
+    # unit mass and stiffness: omega_max^2 <= 2 Z k / m, so dt 0.4 is stable up to Z = 12;
+    # FIRE backs off by itself where it is not
     dt0 = 0.05
-    dt_max = 0.25
+    dt_max = 0.4
+    log = np.zeros((0, 4))
 
     import numba
 
@@ -365,24 +406,24 @@ def dense_periodic_packing(
     if threads is not None:
         numba.set_num_threads(threads)
     try:
-        iterations, f_max, worst, contacts, _ = _fire(
+        iterations, ratio, _, contacts, _ = _fire(
             pos, radius, length, length, skin, cell, dt0, dt_max, 0.05 * float(radius.min()),
-            force_tolerance * d_mean, int(max_iterations),
+            float(balance), int(max_iterations), log,
         )
     finally:
         numba.set_num_threads(previous)
-    if f_max >= force_tolerance * d_mean:
+    if contacts < n:
         warnings.warn(
-            f"dense_periodic_packing: FIRE stopped after {iterations} iterations with a net "
-            f"force of {f_max / d_mean:.3g} kn d_mean (tolerance {force_tolerance:g})",
+            f"dense_periodic_packing: {contacts} contacts for {n} disks at packing fraction "
+            f"{packing_fraction:g}: below jamming (about 0.84 for such disks) the relaxed "
+            "packing is loose",
             RuntimeWarning,
             stacklevel=2,
         )
-    if contacts < n:
+    elif ratio >= balance:
         warnings.warn(
-            f"dense_periodic_packing: only {contacts} contacts for {n} disks at packing "
-            f"fraction {packing_fraction:g}: below jamming (about 0.84 for these disks) the "
-            "relaxed packing is loose",
+            f"dense_periodic_packing: FIRE stopped after {iterations} iterations with an "
+            f"unbalanced force ratio of {ratio:.3g} (asked {balance:g})",
             RuntimeWarning,
             stacklevel=2,
         )
