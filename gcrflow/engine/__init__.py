@@ -7,9 +7,13 @@ Layout: ``state`` (the arrays), ``neighbors`` (cell lists, Verlet lists), ``cont
 (the compiled time loop) and ``simulation`` (the Python front). No I/O here.
 """
 
-from .guards import SimulationError
-from .simulation import Contacts, RunResult, critical_time_step, run
-from .state import Bonds, ContactHistory, Material, Scene, Walls
+from .source import configure_numba_cache
+
+configure_numba_cache()  # before any kernel is decorated
+
+from .guards import SimulationError  # noqa: E402
+from .simulation import Contacts, RunResult, critical_time_step, run  # noqa: E402
+from .state import Bonds, ContactHistory, Material, Scene, Walls  # noqa: E402
 
 __all__ = [
     "Bonds",

@@ -8,7 +8,6 @@ has changes), ``engine_hash``, ``config_json``, ``config_hash``, ``seed``, ``com
 from __future__ import annotations
 
 import datetime as _dt
-import functools
 import hashlib
 import json
 import os
@@ -40,7 +39,6 @@ PROVENANCE_KEYS = (
 PACKAGES = ("numpy", "numba", "xarray", "netCDF4", "snakemake")
 
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # .../gcrflow
-_ENGINE_DIR = _PACKAGE_DIR / "engine"
 
 
 def _jsonable(value: Any) -> Any:
@@ -84,24 +82,9 @@ def file_sha256(path: str | os.PathLike) -> str:
 def engine_hash(engine_dir: str | os.PathLike | None = None) -> str:
     """``sha256:<hex>`` over the engine's source files (``gcrflow/engine/**/*.py``), taken in
     sorted order of their relative paths, each contributing its path and its bytes."""
-    root = Path(engine_dir) if engine_dir is not None else _ENGINE_DIR
-    return _engine_hash(str(root.resolve()))
+    from gcrflow.engine.source import source_hash
 
-
-@functools.lru_cache(maxsize=8)
-def _engine_hash(root: str) -> str:
-    base = Path(root)
-    files = sorted(
-        (p for p in base.rglob("*.py") if "__pycache__" not in p.parts and p.is_file()),
-        key=lambda p: p.relative_to(base).as_posix(),
-    )
-    h = hashlib.sha256()
-    for p in files:
-        rel = p.relative_to(base).as_posix().encode()
-        data = p.read_bytes()
-        h.update(len(rel).to_bytes(8, "little") + rel)
-        h.update(len(data).to_bytes(8, "little") + data)
-    return "sha256:" + h.hexdigest()
+    return source_hash(str(Path(engine_dir).resolve()) if engine_dir is not None else None)
 
 
 def _git(args: list[str], cwd: Path) -> str | None:

@@ -112,12 +112,12 @@ def test_engine_hash_follows_sources(tmp_path):
     (tmp_path / "notes.txt").write_text("ignored")
     h1 = engine_hash(tmp_path)
     (tmp_path / "notes.txt").write_text("still ignored")
-    from gcrflow.io import provenance
+    from gcrflow.engine.source import source_hash
 
-    provenance._engine_hash.cache_clear()
+    source_hash.cache_clear()
     assert engine_hash(tmp_path) == h1
     (tmp_path / "sub" / "b.py").write_text("y = 3\n")
-    provenance._engine_hash.cache_clear()
+    source_hash.cache_clear()
     assert engine_hash(tmp_path) != h1
 
 
