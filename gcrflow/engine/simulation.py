@@ -21,6 +21,8 @@ from .state import Bonds, ContactHistory, Scene
 from .timestep import critical_step_from_bound
 
 INTEGRATORS = {"verlet": loop.VERLET, "leapfrog": loop.LEAPFROG}
+#: scenes smaller than this run on one thread unless ``threads`` is given
+SERIAL_BELOW = 4096
 
 
 @dataclass
@@ -285,6 +287,8 @@ def run(
     The step is ``dt`` if given (refused above the critical one), else ``dt_factor`` times
     the critical step. ``max_overlap`` is the overlap (fraction of the smaller radius) that
     stops the run; ``energy_every`` steps the energy balance is checked (0 disables it).
+    ``threads`` defaults to Numba's thread count (one thread below ``SERIAL_BELOW`` disks);
+    the result is bit-identical whatever the thread count.
     """
     started = _time.perf_counter()
     if int(steps) != steps or steps < 0:
@@ -294,6 +298,8 @@ def run(
     if not (max_overlap > 0):
         raise ValueError(f"max_overlap must be > 0, got {max_overlap!r}")
     previous_threads = numba.get_num_threads()
+    if threads is None and scene.count < SERIAL_BELOW:
+        threads = 1  # fork-join overhead outweighs the work; results are identical anyway
     if threads is not None:
         if not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
             raise ValueError(

@@ -136,3 +136,21 @@ def test_clump_collision_conserves_momentum():
     # members still form the same rigid body
     d01 = np.hypot(*(res.scene.pos[0] - res.scene.pos[1]))
     assert d01 == pytest.approx(1.5e-3, rel=1e-12)
+
+
+def test_leapfrog_and_verlet_share_trajectories():
+    """Without velocity-dependent forces both integrators give the same positions; leapfrog
+    reports the half-step velocity v(t - dt/2), Verlet the full-step one."""
+    scene = _compressed_lattice()
+    a = run(scene, 500, dt_factor=0.2, integrator="verlet")
+    b = run(scene, 500, dt=a.dt, integrator="leapfrog")
+    np.testing.assert_allclose(b.scene.pos, a.scene.pos, rtol=0, atol=1e-12 * 2e-3)
+    m = scene.material.density * np.pi * scene.radius**2
+    # the full-step velocity is the half-step one plus dt/2 of the final force
+    force = np.zeros_like(scene.pos)
+    np.add.at(force, a.contacts.i, -(a.contacts.fn[:, None] * np.c_[a.contacts.nx, a.contacts.ny]))
+    np.add.at(force, a.contacts.j, a.contacts.fn[:, None] * np.c_[a.contacts.nx, a.contacts.ny])
+    v_half_to_full = b.scene.vel + 0.5 * a.dt * force / m[:, None]
+    # leapfrog's stored velocity is v(t - dt/2) of its last step: one more half step ahead
+    np.testing.assert_allclose(v_half_to_full, a.scene.vel, rtol=0,
+                               atol=1e-9 * np.abs(a.scene.vel).max())
