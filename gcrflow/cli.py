@@ -74,6 +74,34 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def _figures_dir(text: str) -> Path:
+    path = Path(text)
+    if not text:
+        raise argparse.ArgumentTypeError("expected a directory name, got ''")
+    if path.exists():
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text!r} exists and is not a directory")
+        if not os.access(path, os.W_OK):
+            raise argparse.ArgumentTypeError(f"directory {text!r} is not writable")
+        return path
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} is not writable")
+    return path
+
+
 def _out_path(text: str) -> Path:
     path = Path(text)
     if not text or path.is_dir():
@@ -127,6 +155,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of disks (default 300)")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="random seed (default 0)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser(
+        "analyze", help="meso-analysis of one state (fabric, forces, stress, chains)",
+        description="Meso-analysis of the state in STATE.nc (a file written by `run`, with its "
+                    "contact list): contact-normal rose and fabric anisotropy, force "
+                    "anisotropies, coordination numbers, strong and sliding contacts, broken "
+                    "bonds, Love-Weber stress, force chains. Writes OUT.nc (datasets.md) and, "
+                    "with --figures, the rose diagram and the force-chain map as PNG.",
+    )
+    p.add_argument("state", metavar="STATE.nc", help="input state file with a contact list")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="output dataset (written at the end, atomically)")
+    p.add_argument("--figures", type=_figures_dir, default=None, metavar="DIR",
+                   help="also write OUT_rose_diagram.png and OUT_force_chain_map.png in DIR "
+                        "(created if missing; its parent must exist)")
+    p.add_argument("--mu", type=_non_negative_float, default=None, metavar="MU",
+                   help="friction coefficient of the sliding criterion (default: the state's "
+                        "friction attribute)")
+    p.set_defaults(func=cmd_analyze)
     return parser
 
 
@@ -276,6 +323,81 @@ def cmd_demo(args, argv) -> int:
     )
     _write_output(result, args.out, provenance)
     log.info("wrote %s: %s", args.out, _summary(result))
+    return EXIT_OK
+
+
+# ---- analyze
+
+
+def _input_seed(ds) -> int:
+    seed = ds.attrs.get("seed", -1)
+    try:
+        return int(seed) if float(seed) == int(seed) else -1
+    except (TypeError, ValueError, OverflowError):
+        return -1
+
+
+def cmd_analyze(args, argv) -> int:
+    import contextlib
+
+    from gcrflow.analysis.state import FIGURES, analysis_figures, analyze_dataset
+    from gcrflow.io.atomic import atomic_path
+    from gcrflow.io.provenance import provenance_attrs
+    from gcrflow.io.scene import SceneError, open_scene_dataset, write_dataset
+
+    try:
+        ds_in = open_scene_dataset(args.state)
+    except SceneError as exc:
+        raise CLIError(str(exc)) from None
+    t0 = time.perf_counter()
+    try:
+        result = analyze_dataset(ds_in, mu=args.mu, source=args.state)
+    except ValueError as exc:  # SceneError included: names the file and the culprit
+        raise CLIError(str(exc)) from None
+    figures = {}
+    if args.figures is not None:
+        figures = analysis_figures(ds_in, result, source=args.state)
+    wall_time = time.perf_counter() - t0
+    config = {"analyze": {"mu": float(result.attrs["sliding_mu"]),
+                          "mu_from": "--mu" if args.mu is not None else "friction attribute",
+                          "nbins": int(result.sizes["bin"]), "include_walls": False,
+                          "sliding_tol": 1e-3, "force_chain_criterion": "peters",
+                          "figures": args.figures is not None}}
+    result.attrs.update(provenance_attrs(
+        _command_line(argv), config, _input_seed(ds_in), [args.state], wall_time, 0,
+        title=f"gcrflow analyze of {Path(args.state).name}",
+        summary=f"Meso-analysis of the state {args.state}: contact-normal fabric, force "
+                "anisotropies, coordination numbers, strong and sliding contacts, broken "
+                "bonds, Love-Weber stress and force chains (method.md, stage 5).",
+    ))
+    fig_paths = {name: args.figures / f"{args.out.stem}_{suffix}"
+                 for name, suffix in FIGURES.items() if name in figures}
+    made_dir = False
+    try:
+        if fig_paths and not args.figures.is_dir():
+            args.figures.mkdir()
+            made_dir = True
+        # every output goes to a temporary first; all are renamed only once all are written
+        with contextlib.ExitStack() as stack:
+            tmp_out = stack.enter_context(atomic_path(args.out))
+            for name, path in fig_paths.items():
+                tmp = stack.enter_context(atomic_path(path))
+                figures[name].savefig(tmp, format="png", dpi=150, bbox_inches="tight")
+            write_dataset(result, tmp_out)
+    except BaseException as exc:
+        if made_dir:  # nothing written: the directory made for the figures goes too
+            with contextlib.suppress(OSError):
+                args.figures.rmdir()
+        if isinstance(exc, OSError):
+            what = exc.filename if exc.filename else args.out
+            raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
+        raise
+    log.info("wrote %s: %d contacts between %d bodies, coordination %.4g, fabric a %.4g, "
+             "stress_xx = %.4g Pa, stress_yy = %.4g Pa", args.out, result.attrs["contacts"],
+             result.attrs["bodies"], result.attrs["coordination_number"],
+             result.attrs["fabric_a"], result.attrs["stress_xx"], result.attrs["stress_yy"])
+    for path in fig_paths.values():
+        log.info("wrote %s", path)
     return EXIT_OK
 
 

@@ -401,7 +401,18 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
     # ft: tangential component (along t = rot90(n)) of the force of i on j, fn n + ft t
     ft = f_i[:, 0] * n_hat[:, 1] - f_i[:, 1] * n_hat[:, 0]
     ci = pos[pi] + n_hat * (radius[pi] * dist / radsum)[:, None]
-    stress_sum = np.einsum("ka,kb->ab", d[touching], f_i[touching])
+    # Love-Weber, sigma_ab = (1/A) sum_c f_a l_b with l the branch between *body* centres
+    # (a clump's centre of mass, not its member disks: its internal forces are no contacts)
+    centre = pos.copy()
+    if prep.clumps is not None:
+        members = scene.clump >= 0
+        centre[members] = prep.clumps[2][scene.clump[members]]
+    branch = centre[pi] - centre[pj]
+    if period is not None:
+        for axis, length in enumerate(period):
+            if length > 0:
+                branch[:, axis] -= length * np.floor(branch[:, axis] / length + 0.5)
+    stress_sum = np.einsum("ka,kb->ab", f_i[touching], branch[touching])
     sel = touching
     parts = dict(
         i=[pi[sel]], j=[pj[sel]], fn=[fn[sel]], ft=[ft[sel]], nx=[n_hat[sel, 0]],
@@ -428,7 +439,7 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
         distw = np.hypot(dw[:, 0], dw[:, 1])
         nw = -dw / np.where(distw > 0, distw, 1.0)[:, None]
         ftw = wp_f[:, 0] * nw[:, 1] - wp_f[:, 1] * nw[:, 0]
-        stress_sum += np.einsum("ka,kb->ab", dw[touch_w], wp_f[touch_w])
+        stress_sum += np.einsum("ka,kb->ab", wp_f[touch_w], centre[wi][touch_w] - q[touch_w])
         for key, value in (("i", wi), ("j", -1 - wall_of), ("fn", wp_fn), ("ft", ftw),
                            ("nx", nw[:, 0]), ("ny", nw[:, 1]), ("cx", q[:, 0]),
                            ("cy", q[:, 1])):

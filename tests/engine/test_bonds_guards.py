@@ -147,3 +147,28 @@ def test_each_scene_compiles_only_its_physics():
     box = run(_dense_box(n=50), 1)
     on = {k for k, v in box.features.items() if v}
     assert on == {"rotation", "shear", "walls", "local_damping"}
+
+
+def test_bond_breaks_in_shear():
+    """A disk bonded to two fixed disks (left and below), with bonds strong in tension but
+    weak in shear, pulled diagonally away from both: it cannot roll around both anchors, so
+    the bonds shear, and one breaks in shear mode (2)."""
+    mat = Material(kn=1e6, ks=5e5, friction=0.5, local_damping=0.7, bond_kn=1e6, bond_ks=5e5,
+                   bond_tensile_strength=100 * STRENGTH, bond_shear_strength=STRENGTH)
+    bonds = Bonds.between([0, 1], [2, 2], [2 * R, 2 * R])
+    scene = Scene.from_arrays([-2 * R, 0.0, 0.0], [0.0, -2 * R, 0.0], [R, R, R], mat,
+                              (-3, 3, -3, 3), fixed=[1, 1, 0], bonds=bonds)
+    m = disk_mass(R)
+    for pull in np.arange(0.1, 5.0, 0.1) * STRENGTH:
+        scene.material.gravity_x = pull / m / np.sqrt(2)
+        scene.material.gravity_y = pull / m / np.sqrt(2)
+        res = run(scene, 3000, dt_factor=0.2)
+        scene = res.scene
+        if scene.bonds.broken.any():
+            break
+    broke = scene.bonds.broken != 0
+    first = np.argmin(np.where(broke, scene.bonds.break_step, np.iinfo(np.int64).max))
+    assert scene.bonds.broken[first] == 2  # the first to go broke in shear
+    assert not np.any(scene.bonds.broken == 1)  # none in tension
+    assert pull > STRENGTH  # the pair of bonds held at least one strength
+    assert scene.bonds.break_step.max() > 0
