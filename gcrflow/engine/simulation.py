@@ -105,8 +105,13 @@ def _unwrap_members(pos: np.ndarray, clump: np.ndarray, period) -> None:
         pos[i, 1] = pos[ref, 1] + dy
 
 
-def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -> _Prepared:
-    """Copy the scene into loop arrays, choosing the physics it needs (None = compiled out)."""
+def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
+            specialize: bool = True) -> _Prepared:
+    """Copy the scene into loop arrays, choosing the physics it needs (None = compiled out).
+
+    ``specialize=False`` compiles every feature in (idle where the scene does not use it):
+    the baseline against which the specialised loop's savings are measured.
+    """
     scene.validate()
     mat = scene.material
     n = scene.count
@@ -119,19 +124,21 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -
     lx = (xmax - xmin) if scene.periodic[0] else 0.0
     ly = (ymax - ymin) if scene.periodic[1] else 0.0
     period = (lx, ly) if (lx > 0 or ly > 0) else None
-    has_clumps = scene.clump_count > 0
-    has_walls = scene.walls.count > 0
-    has_bonds = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
-    pair_shear = mat.friction > 0
-    rolling = mat.rolling_friction > 0
-    wall_shear = has_walls and mat.wall_friction > 0
+    every = not specialize
+    has_clumps = scene.clump_count > 0 or every
+    has_walls = scene.walls.count > 0 or every
+    has_bonds = (scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))) or every
+    pair_shear = mat.friction > 0 or every
+    rolling = mat.rolling_friction > 0 or every
+    wall_shear = has_walls and (mat.wall_friction > 0 or every)
     pair_torque = pair_shear or rolling or has_bonds
     rotation = pair_torque or wall_shear or has_clumps
     features = dict(
         rotation=rotation, shear=pair_shear, rolling=rolling, clumps=has_clumps,
         walls=has_walls, bonds=has_bonds, periodic=period is not None,
-        gravity=(mat.gravity_x != 0 or mat.gravity_y != 0),
-        viscous_damping=mat.damping_ratio > 0, local_damping=mat.local_damping > 0,
+        gravity=(mat.gravity_x != 0 or mat.gravity_y != 0) or every,
+        viscous_damping=mat.damping_ratio > 0 or every,
+        local_damping=mat.local_damping > 0 or every,
     )
 
     mass = mat.density * np.pi * radius**2
@@ -151,9 +158,12 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -
         counts = np.bincount(clump[members], minlength=ncl)
         if np.any(counts == 0):
             raise ValueError(f"clump {int(np.flatnonzero(counts == 0)[0])} has no member disks")
-        cmass, com, cinertia = clumps_mass_properties(
-            pos[:, 0], pos[:, 1], radius, clump, mat.density
-        )
+        if ncl:
+            cmass, com, cinertia = clumps_mass_properties(
+                pos[:, 0], pos[:, 1], radius, clump, mat.density
+            )
+        else:  # compiled in but idle
+            cmass, com, cinertia = np.zeros(0), np.zeros((0, 2)), np.zeros(0)
         cmass = _f(cmass)
         com = _f(com, (ncl, 2))
         cinertia = _f(cinertia)
@@ -199,16 +209,18 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5) -
     geometry = ((float(xmin), float(xmax), float(ymin), float(ymax)), period, float(skin),
                 cell_size)
 
-    zeta = mat.damping_ratio if mat.damping_ratio > 0 else None
-    alpha = mat.local_damping if mat.local_damping > 0 else None
-    gravity = (mat.gravity_x, mat.gravity_y) if features["gravity"] else None
+    zeta = float(mat.damping_ratio) if features["viscous_damping"] else None
+    alpha = float(mat.local_damping) if features["local_damping"] else None
+    gravity = (float(mat.gravity_x), float(mat.gravity_y)) if features["gravity"] else None
     law = (mat.kn, mat.ks, mat.friction, zeta, mat.rolling_friction, mat.rolling_stiffness,
            mat.bond_kn, mat.bond_ks, mat.bond_tensile_strength, mat.bond_shear_strength)
     wall_law = (mat.kn, mat.ks, mat.wall_friction, zeta, mat.rolling_friction,
                 mat.rolling_stiffness)
     physics = (law, wall_law, period, gravity, alpha, float(max_overlap))
-    springs = (mat.kn, mat.ks, mat.rolling_stiffness if rolling else 0.0,
-               mat.bond_kn if has_bonds else 0.0, mat.bond_ks if has_bonds else 0.0)
+    # the springs that act (an idle, compiled-in feature adds no stiffness)
+    real_bonds = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
+    springs = (mat.kn, mat.ks, mat.rolling_stiffness if mat.rolling_friction > 0 else 0.0,
+               mat.bond_kn if real_bonds else 0.0, mat.bond_ks if real_bonds else 0.0)
 
     bonds = bond_ends = None
     if has_bonds:
@@ -281,6 +293,7 @@ def run(
     energy_every: int = 100,
     energy_tolerance: float = 0.5,
     threads: int | None = None,
+    specialize: bool = True,
 ) -> RunResult:
     """Advance ``scene`` by ``steps`` steps and return the new state and its contacts.
 
@@ -288,7 +301,8 @@ def run(
     the critical step. ``max_overlap`` is the overlap (fraction of the smaller radius) that
     stops the run; ``energy_every`` steps the energy balance is checked (0 disables it).
     ``threads`` defaults to Numba's thread count (one thread below ``SERIAL_BELOW`` disks);
-    the result is bit-identical whatever the thread count.
+    the result is bit-identical whatever the thread count. ``specialize=False`` compiles
+    every physics feature in, idle (a benchmark baseline; same results).
     """
     started = _time.perf_counter()
     if int(steps) != steps or steps < 0:
@@ -307,7 +321,7 @@ def run(
             )
         numba.set_num_threads(threads)
     try:
-        prep = prepare(scene, skin, max_overlap)
+        prep = prepare(scene, skin, max_overlap, specialize)
         zeta = scene.material.damping_ratio
         dt_c = _critical(prep, zeta)
         if dt is None:
@@ -391,7 +405,7 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
     dist = np.hypot(d[:, 0], d[:, 1])
     radsum = radius[pi] + radius[pj]
     bonded = np.zeros(pj.shape[0], bool)
-    if prep.bonds is not None:
+    if prep.bonds is not None and prep.bonds[2].size:
         bonded = (nb[4] >= 0) & (prep.bonds[2][np.maximum(nb[4], 0)] == 0)
     touching = (dist < radsum) | bonded
     pair_f = nb[7]

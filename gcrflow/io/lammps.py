@@ -22,8 +22,14 @@ by both codes and compared. This module translates a :class:`~gcrflow.engine.sta
 
 Units and conventions. ``units si``: kn and kt in N/m, exactly the engine's per-metre
 stiffnesses; with ``dimension 2`` LAMMPS divides the virial by the box area, so the pressure
-tensor is in N/m (the engine's "Pa" per unit thickness) and equals the engine's Love-Weber
-stress (``sum over contacts of (x_i - x_j)_a f_i,b / A``, compression positive).
+tensor is in N/m (the engine's "Pa" per unit thickness), compression positive. LAMMPS
+keeps six components of the virial, xx, yy and xy = sum over contacts of l_x f_y / A (l =
+x_i - x_j, f the force on i); the engine's Love-Weber stress is sigma_ab = sum f_a l_b / A
+(``shared/docs/method.md``), which out of equilibrium is not symmetric (frictional contacts
+carry unbalanced torques), so LAMMPS' xx, yy, xy are the engine's sigma_xx, sigma_yy and
+sigma_yx; the returned ``pressure`` puts xy in both off-diagonal places.
+Contacts come back in the convention of :class:`gcrflow.engine.Contacts`.
+Checked with LAMMPS 29 Sep 2021 (Debian ``lmp``), serial and under ``mpirun``.
 The density column of the data file: this LAMMPS reads it as a volume density and sets
 m = 4/3 pi (d/2)^3 density even in 2D, so the file holds ``0.75 density / r``, which gives
 the disk mass density pi r^2; the input script then sets the same mass explicitly with
@@ -34,7 +40,9 @@ rolling resistance, gravity, local or viscous damping (a ``ValueError`` names th
 
 from __future__ import annotations
 
+import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -153,6 +161,9 @@ def lammps_input(
     every = int(dump_every) if dump_every is not None else max(int(steps), 1)
     if every < 1:
         raise ValueError(f"dump_every must be >= 1, got {dump_every!r}")
+    if steps % every:
+        raise ValueError(f"dump_every ({every}) must divide steps ({steps}): LAMMPS dumps "
+                         "multiples of it only, so the last step would be missing")
     mat = scene.material
     if skin is None:
         skin = 0.3 * float(np.mean(scene.radius))
@@ -253,6 +264,15 @@ def _tail(path: Path, lines: int = 25) -> str:
     return "\n".join(text[-lines:])
 
 
+def _check_ranks(log: Path, ranks: int, command: list[str]) -> None:
+    """A serial ``lmp`` under mpirun runs ``ranks`` separate copies: catch it in the log."""
+    match = re.search(r"(\d+) by (\d+) by (\d+) MPI processor grid", log.read_text())
+    got = math.prod(int(g) for g in match.groups()) if match else 1
+    if got != ranks:
+        raise LammpsError(f"{' '.join(command)}: LAMMPS ran on a {got}-rank processor grid, "
+                          f"asked for {ranks} (is lmp built with MPI?)")
+
+
 def _frame(scene: Scene, atoms, pairs, thermo: dict[str, float] | None) -> dict:
     """One dumped step as arrays in the scene's particle order."""
     columns, rows = atoms
@@ -334,8 +354,9 @@ def run_lammps(
     order; ``contacts`` in the convention of :class:`gcrflow.engine.Contacts` (``i < j``
     particle indices, sorted by pair; unit normal ``nx``, ``ny`` from i to j, t = n rotated
     +90 degrees, the force of i on j is ``fn n + ft t``, fn > 0 in compression), plus ``fx``,
-    ``fy`` (the force on i) and ``dist``; ``contact_count``, ``pressure`` (2 x 2 virial-only pressure
-    tensor, compression positive, N/m); ``frames`` {step: the same keys} for every dumped
+    ``fy`` (the force on i) and ``dist``; ``contact_count``; ``pressure`` (2 x 2 virial-only
+    pressure tensor, compression positive, N/m, symmetric: LAMMPS keeps only
+    xy = sum l_x f_y / A, the engine's sigma_yx); ``frames`` {step: the same keys} for every dumped
     step (step 0 included); ``command``, ``workdir`` (None when a temporary directory was
     used and removed), ``wall_time_s``. Raises :class:`LammpsError` naming the command and
     the log tail if LAMMPS fails, ``ValueError`` for a scene LAMMPS cannot reproduce.
@@ -386,6 +407,8 @@ def run_lammps(
                 f"{' '.join(command)} (in {work}) failed with exit code {proc.returncode}\n"
                 f"log tail:\n{_tail(work / 'log.lammps')}\noutput tail:\n" + "\n".join(out)
             )
+        if ranks > 1:
+            _check_ranks(work / "log.lammps", int(ranks), command)
         atoms = parse_dump(work / "atoms.dump")
         pairs = parse_dump(work / "pairs.dump")
         thermo = parse_thermo(work / "log.lammps")

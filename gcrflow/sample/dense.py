@@ -15,8 +15,8 @@ The result is a force-balanced :class:`~gcrflow.engine.state.Scene` under the en
 for any friction: the contact history is empty (no shear spring is loaded), so the shear
 forces are zero and the frictionless balance holds as it is. Velocities are zero.
 
-Cost: cell list and Verlet list with a skin, O(N) per iteration, Numba-parallel; the
-number of FIRE iterations grows slowly with N (about 10^4 for 10^4 disks at 1e-3 balance).
+Cost: cell list and Verlet list with a skin, O(N) per iteration, Numba-parallel; large
+packings are tiled from a relaxed periodic packing of at most 40,000 disks (see the function).
 """
 
 from __future__ import annotations
@@ -128,23 +128,17 @@ def _near(d, length):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force):
-    """Net force of unit-stiffness overlaps, written to ``force``.
-
-    Returns (largest overlap / smaller radius, touching pairs, sum of their overlaps (both
-    counted from both ends), largest squared net force, sum of squared net forces, power
-    F . v).
-    """
+def _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force, per):
+    """Net force of unit-stiffness overlaps, written to ``force``; per particle, ``per``
+    receives (touching pairs, sum of their overlaps, largest overlap / smaller radius,
+    squared net force, power F . v), reduced by :func:`_reduce` in a fixed order."""
     n = pos.shape[0]
-    worst = 0.0
-    touching = 0
-    total = 0.0
-    f_max2 = 0.0
-    f_sum2 = 0.0
-    power = 0.0
     for i in prange(n):
         fx = 0.0
         fy = 0.0
+        touching = 0.0
+        total = 0.0
+        worst = 0.0
         for k in range(row[i], row[i + 1]):
             j = nbr[k]
             dx = _near(pos[i, 0] - pos[j, 0], lx)
@@ -158,25 +152,43 @@ def _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force):
                     fx += ov * dx / r
                     fy += ov * dy / r
                 worst = max(worst, ov / min(radius[i], radius[j]))
-                touching += 1
+                touching += 1.0
                 total += ov
         force[i, 0] = fx
         force[i, 1] = fy
-        f2 = fx * fx + fy * fy
-        f_max2 = max(f_max2, f2)
-        f_sum2 += f2
-        power += fx * vel[i, 0] + fy * vel[i, 1]
-    return worst, touching, total, f_max2, f_sum2, power
+        per[i, 0] = touching
+        per[i, 1] = total
+        per[i, 2] = worst
+        per[i, 3] = fx * fx + fy * fy
+        per[i, 4] = fx * vel[i, 0] + fy * vel[i, 1]
+
+
+@njit(cache=True, error_model="numpy")
+def _reduce(per):
+    """Serial sums (and maxima) of the per-particle columns: the same bits whatever the
+    thread count. Returns (touching, total overlap, worst, max F^2, sum F^2, power)."""
+    touching = 0.0
+    total = 0.0
+    worst = 0.0
+    f_max2 = 0.0
+    f_sum2 = 0.0
+    power = 0.0
+    for i in range(per.shape[0]):
+        touching += per[i, 0]
+        total += per[i, 1]
+        worst = max(worst, per[i, 2])
+        f_max2 = max(f_max2, per[i, 3])
+        f_sum2 += per[i, 3]
+        power += per[i, 4]
+    return int(touching), total, worst, f_max2, f_sum2, power
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step):
+def _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step, per):
     """One FIRE move: optional half-step back-off and stop, kick, mixing, capped drift.
 
-    Returns (sum of squared velocities, largest squared travel since ``ref``)."""
+    Writes per particle (squared velocity, squared travel since ``ref``) to ``per``."""
     n = pos.shape[0]
-    v2 = 0.0
-    travel2 = 0.0
     for i in prange(n):
         vx = vel[i, 0]
         vy = vel[i, 1]
@@ -197,9 +209,8 @@ def _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step):
         vel[i, 1] = vy
         pos[i, 0] += dt * vx
         pos[i, 1] += dt * vy
-        v2 += vx * vx + vy * vy
-        travel2 = max(travel2, (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2)
-    return v2, travel2
+        per[i, 0] = vx * vx + vy * vy
+        per[i, 1] = (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -233,6 +244,7 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
     dt_min = 0.02 * dt0
     vel = np.zeros((n, 2))
     force = np.zeros((n, 2))
+    per = np.zeros((n, 5))
     ref = np.empty((n, 2))
     _wrap_all(pos, ref, lx, ly)
     row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
@@ -244,9 +256,8 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
     v2 = 0.0
     log_every = max(1, max_iter // max(1, log.shape[0]))
     while True:
-        worst, touching, total, f_max2, f_sum2, power = _overlap_forces(
-            pos, vel, radius, row, nbr, lx, ly, force
-        )
+        _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force, per)
+        touching, total, worst, f_max2, f_sum2, power = _reduce(per)
         f_rms = np.sqrt(f_sum2 / n)
         if it % log_every == 0 and it // log_every < log.shape[0]:
             k = it // log_every
@@ -272,7 +283,12 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
         # |v + dt F|^2 from the sums, so the mixing needs no extra pass over the particles
         vk2 = max(v2 + 2.0 * dt * power + dt * dt * f_sum2, 0.0)
         mix = alpha * np.sqrt(vk2 / f_sum2) if f_sum2 > 0.0 else 0.0
-        v2, travel2 = _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step)
+        _fire_move(pos, vel, force, ref, dt, alpha, mix, back, max_step, per)
+        v2 = 0.0
+        travel2 = 0.0
+        for i in range(n):
+            v2 += per[i, 0]
+            travel2 = max(travel2, per[i, 1])
         if travel2 > 0.25 * skin * skin:
             _wrap_all(pos, ref, lx, ly)
             row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
@@ -336,6 +352,25 @@ def packing_report(scene: Scene) -> PackingReport:
     )
 
 
+def _relax(pos, radius, length, balance, max_iterations):
+    """FIRE on ``pos`` in place; returns (iterations, unbalanced ratio, contacts, contacts
+    per disk)."""
+    d_mean = 2.0 * float(np.mean(radius))
+    skin = 0.3 * d_mean
+    cell = 2.0 * float(radius.max()) + skin
+    # unit mass and stiffness: omega_max^2 <= 2 Z k / m, so dt 0.4 is stable up to Z = 12;
+    # FIRE backs off by itself where it is not
+    iterations, ratio, _, contacts, _ = _fire(
+        pos, radius, length, length, skin, cell, 0.05, 0.4, 0.05 * float(radius.min()),
+        float(balance), int(max_iterations), np.zeros((0, 4)),
+    )
+    row, nbr = _full_list(pos, radius, length, length, 0.0, cell)
+    per = np.zeros((radius.shape[0], 5))
+    _overlap_forces(pos, np.zeros_like(pos), radius, row, nbr, length, length,
+                    np.zeros_like(pos), per)
+    return iterations, ratio, contacts, per[:, 0].astype(np.int64)
+
+
 def dense_periodic_packing(
     n: int,
     d_min: float,
@@ -348,7 +383,8 @@ def dense_periodic_packing(
     ks: float | None = None,
     density: float = 2650.0,
     balance: float = 1e-3,
-    max_iterations: int = 50_000,
+    max_iterations: int = 100_000,
+    tile_above: int | None = 40_000,
     origin: tuple[float, float] = (0.0, 0.0),
     threads: int | None = None,
 ) -> Scene:
@@ -360,8 +396,19 @@ def dense_periodic_packing(
     unbalanced force ratio" of PFC practice), or after ``max_iterations`` (with a warning).
     Material: ``kn``, ``ks`` (default kn / 2), ``friction``, ``density``; no damping.
     The returned scene has zero velocities and an empty contact history. Deterministic for
-    a given ``seed`` up to the floating-point order of the parallel sums (thread count).
+    a given ``seed``, bit for bit whatever the thread count (sums run in a fixed order).
     A packing fraction below jamming (about 0.84) gives a loose packing and a warning.
+
+    Cost. Each FIRE iteration is O(N), but the iterations needed grow like sqrt(N) (the
+    slowest modes span the box): on one core, 2,000 disks take 8,000 iterations (1.5 s),
+    22,500 disks 10,000 (17 s), 90,000 disks 23,000 (4 min) at the default balance 1e-3;
+    ``balance=1e-2`` needs about 4 times fewer. So above ``tile_above`` disks the packing
+    is a k x k repeat of a relaxed periodic packing of ceil(n / k^2) <= ``tile_above``
+    disks (k = ceil(sqrt(n / tile_above))): exactly balanced as well (every copy sees the
+    same neighbours as the original), O(N) in total, but periodic with period L / k; the
+    at most k^2 - 1 surplus disks are rattlers (no contact) removed from distinct copies,
+    which leaves the balance intact and lowers the packing fraction by the area of those
+    few disks (k^2 - 1 of n at most). ``tile_above=None`` always relaxes one random packing.
     """
     if int(n) != n or n < 2:
         raise ValueError(f"n must be an integer >= 2, got {n!r}")
@@ -374,13 +421,17 @@ def dense_periodic_packing(
         )
     if not (balance > 0):
         raise ValueError(f"balance must be > 0, got {balance!r}")
+    if tile_above is not None and tile_above < 100:
+        raise ValueError(f"tile_above must be None or >= 100, got {tile_above!r}")
     ks = kn / 2.0 if ks is None else ks
     material = Material(kn=float(kn), ks=float(ks), friction=float(friction),
                         density=float(density))
     material.validate()
 
+    k = 1 if tile_above is None or n <= tile_above else int(np.ceil(np.sqrt(n / tile_above)))
+    n_base = -(-n // (k * k))
     rng = np.random.default_rng(seed)
-    radius = 0.5 * rng.uniform(d_min, d_max, n)
+    radius = 0.5 * rng.uniform(d_min, d_max, n_base)
     if d_min == d_max:
         radius[:] = 0.5 * d_min
     length = float(np.sqrt(np.pi * np.sum(radius**2) / packing_fraction))
@@ -390,15 +441,7 @@ def dense_periodic_packing(
             f"{n} disks make a box of side {length:.4g} m, too small for periodicity with "
             f"diameters up to {d_max:.4g} m; use more disks"
         )
-    pos = np.ascontiguousarray(rng.uniform(0.0, length, (n, 2)))
-    d_mean = 2.0 * float(np.mean(radius))
-    skin = 0.3 * d_mean
-    cell = 2.0 * float(radius.max()) + skin
-    # unit mass and stiffness: omega_max^2 <= 2 Z k / m, so dt 0.4 is stable up to Z = 12;
-    # FIRE backs off by itself where it is not
-    dt0 = 0.05
-    dt_max = 0.4
-    log = np.zeros((0, 4))
+    pos = np.ascontiguousarray(rng.uniform(0.0, length, (n_base, 2)))
 
     import numba
 
@@ -406,17 +449,15 @@ def dense_periodic_packing(
     if threads is not None:
         numba.set_num_threads(threads)
     try:
-        iterations, ratio, _, contacts, _ = _fire(
-            pos, radius, length, length, skin, cell, dt0, dt_max, 0.05 * float(radius.min()),
-            float(balance), int(max_iterations), log,
-        )
+        iterations, ratio, contacts, per_disk = _relax(pos, radius, length, balance,
+                                                       max_iterations)
     finally:
         numba.set_num_threads(previous)
-    if contacts < n:
+    if contacts < n_base:
         warnings.warn(
-            f"dense_periodic_packing: {contacts} contacts for {n} disks at packing fraction "
-            f"{packing_fraction:g}: below jamming (about 0.84 for such disks) the relaxed "
-            "packing is loose",
+            f"dense_periodic_packing: {contacts} contacts for {n_base} disks at packing "
+            f"fraction {packing_fraction:g}: below jamming (about 0.84 for such disks) the "
+            "relaxed packing is loose",
             RuntimeWarning,
             stacklevel=2,
         )
@@ -427,8 +468,30 @@ def dense_periodic_packing(
             RuntimeWarning,
             stacklevel=2,
         )
+    if k > 1:
+        pos, radius, length = _tile(pos, radius, length, k, n, per_disk)
     x0, y0 = origin
     return Scene.from_arrays(
         pos[:, 0] + x0, pos[:, 1] + y0, radius, material,
         (x0, x0 + length, y0, y0 + length), periodic=(True, True),
     )
+
+
+def _tile(pos, radius, length, k, n, per_disk):
+    """k x k copies of a periodic packing, trimmed to ``n`` disks by removing rattlers."""
+    n_base = radius.shape[0]
+    surplus = k * k * n_base - n
+    rattlers = np.flatnonzero(per_disk == 0)
+    if surplus > rattlers.size:
+        raise ValueError(
+            f"cannot trim {surplus} disks from {k}x{k} copies of a packing with only "
+            f"{rattlers.size} rattlers; ask for a multiple of {k * k} disks"
+        )
+    keep = np.ones((k * k, n_base), bool)
+    # copy c loses (at most) one rattler, a different one in each copy
+    for c in range(surplus):
+        keep[c, rattlers[c % rattlers.size]] = False
+    shift = np.array([(a, b) for b in range(k) for a in range(k)], np.float64) * length
+    tiled = (pos[None, :, :] + shift[:, None, :])[keep]
+    radii = np.broadcast_to(radius, (k * k, n_base))[keep]
+    return np.ascontiguousarray(tiled), np.ascontiguousarray(radii), k * length

@@ -112,9 +112,10 @@ def _compare(scene: Scene, result, frame) -> dict[str, float]:
     np.add.at(torque, c.i, -e.radius[c.i] * c.ft)
     np.add.at(torque, c.j, -e.radius[c.j] * c.ft)
     s, p = result.stress, frame["pressure"]
-    # LAMMPS keeps xx, yy and xy = sum dx fy of the virial; the engine's tensor is the full,
-    # not necessarily symmetric, Love-Weber sum
-    ds = np.array([s[0, 0] - p[0, 0], s[1, 1] - p[1, 1], s[0, 1] - p[0, 1]])
+    # LAMMPS keeps xx, yy and xy = sum l_x f_y / A of the virial (l = x_i - x_j, f the force
+    # on i); the engine's Love-Weber tensor is sigma_ab = sum f_a l_b / A (method.md), not
+    # symmetric out of equilibrium, so LAMMPS' xy is the engine's sigma_yx
+    ds = np.array([s[0, 0] - p[0, 0], s[1, 1] - p[1, 1], s[1, 0] - p[0, 1]])
     return dict(
         pos=float(np.max(np.abs(dpos))) / D_MIN,
         vel=float(np.max(np.abs(e.vel - frame["vel"]))) / float(np.max(np.abs(frame["vel"]))),
