@@ -1,0 +1,31 @@
+"""The documentation lists every material parameter and run option a user can set."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from pathlib import Path
+
+from gcrflow.engine import Material, run
+
+DOC = (Path(__file__).resolve().parents[1] / "docs" / "engine.md").read_text()
+
+
+def test_every_material_parameter_is_documented():
+    missing = [f.name for f in dataclasses.fields(Material) if f"`{f.name}`" not in DOC]
+    assert not missing, f"docs/engine.md lacks {missing}"
+
+
+def test_every_run_option_is_documented():
+    options = [p for p in inspect.signature(run).parameters if p not in ("scene", "steps")]
+    missing = [p for p in options if f"`{p}`" not in DOC]
+    assert not missing, f"docs/engine.md lacks {missing}"
+
+
+def test_documented_defaults_match_the_code():
+    defaults = {p.name: p.default for p in inspect.signature(run).parameters.values()}
+    assert defaults["dt_factor"] == 0.2 and "| `dt_factor` |" in DOC and "| 0.2 |" in DOC
+    assert defaults["max_overlap"] == 0.5
+    assert defaults["energy_every"] == 100
+    material_defaults = {f.name: f.default for f in dataclasses.fields(Material)}
+    assert material_defaults["density"] == 2650.0 and "| 2650 |" in DOC
