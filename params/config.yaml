@@ -3,3 +3,22 @@ seed: 0
 demo:
   particles: 300   # disks in the demo box
   steps: 50000     # time steps
+# Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
+# Missing keys take their schema default.
+sample:
+  geometry: biaxial      # biaxial | cbr (sets the default width x height)
+  width: null            # m; null: geometry default (biaxial 0.100, cbr 0.1524)
+  height: null           # m; null: geometry default (biaxial 0.200, cbr 0.1164)
+  base_diameter: 0.003   # m (0.8 mm to 6 mm)
+  polydispersity: 0.15   # diameters uniform in d (1 +- 0.15)
+prep:
+  stress: 1000.0         # Pa, isotropic wall stress of the preparation
+  target_porosity: 0.20  # the paper's 2D value
+  initial_friction: 0.5
+  friction_factor: 0.95  # friction times this at each step
+contact:
+  kn: 1.0e+8             # N/m
+  ks: null               # N/m; null: kn / 2
+  friction: 0.5          # friction of the tests
+  density: 2650.0        # kg/m^3
+  local_damping: 0.7

@@ -1,0 +1,100 @@
+"""`gcrflow prepare` (method.md stage 1) on a small specimen of about 225 disks.
+
+One sample is built once per module through the CLI (so the CLI, the stage function and the
+file contract are checked on the same output), about 15 s on one core.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from gcrflow import cli
+from gcrflow.config import load_config
+from gcrflow.io.provenance import PROVENANCE_KEYS
+from gcrflow.sample.prepare import PREPARE_KEYS, PrepareError, prepare, requested_diameters
+
+SMALL = ["sample.width=0.03", "sample.height=0.03", "sample.base_diameter=0.002",
+         "prep.target_porosity=0.21"]
+#: the stress is reached when within this fraction of prep.stress (the config default)
+STRESS_TOL = 0.05
+#: the friction step that crosses the target may overshoot it: a step lowers porosity by at
+#: most a few 1e-3 here
+POROSITY_OVERSHOOT = 0.01
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    out = tmp_path_factory.mktemp("prepare") / "sample.nc"
+    argv = ["-q", "prepare", *[a for kv in SMALL for a in ("--set", kv)], "--out", str(out)]
+    assert cli.main(argv) == 0
+    with xr.open_dataset(out) as ds:
+        return ds.load()
+
+
+def test_cli_writes_contract_attributes(sample):
+    for key in (*PREPARE_KEYS, *PROVENANCE_KEYS):
+        assert key in sample.attrs, key
+    for name in ("x", "y", "radius", "wall_x0", "contact_i", "prep_porosity", "prep_stress",
+                 "prep_friction", "prep_growth"):
+        assert name in sample, name
+        assert "units" in sample[name].attrs, name
+    assert sample.attrs["friction"] == 0.5  # the test friction is set at the end
+    assert sample.attrs["final_friction"] < 0.5
+
+
+def test_reaches_stress_and_porosity(sample):
+    target = 1000.0
+    assert abs(sample.attrs["wall_stress"] - target) <= STRESS_TOL * target
+    # Love-Weber stress over the wall-enclosed area agrees with the walls (equilibrium)
+    mean = 0.5 * (sample.attrs["stress_xx"] + sample.attrs["stress_yy"])
+    assert abs(mean - sample.attrs["wall_stress"]) <= 0.05 * target
+    assert 0.21 - POROSITY_OVERSHOOT <= sample.attrs["porosity"] <= 0.21
+    area = (sample.attrs["xmax"] - sample.attrs["xmin"]) * (sample.attrs["ymax"]
+                                                              - sample.attrs["ymin"])
+    porosity = 1 - np.pi * np.sum(sample["radius"].values ** 2) / area
+    assert porosity == pytest.approx(sample.attrs["porosity"], abs=1e-12)
+
+
+def test_size_distribution_is_the_requested_one(sample):
+    config = load_config(overrides=SMALL)
+    wanted = requested_diameters(config) / 2
+    radius = sample["radius"].values
+    assert radius.shape == wanted.shape
+    # one common factor: every ratio of radii unchanged (to round-off of ~1e3 growth steps)
+    ratio = radius / wanted
+    assert np.ptp(ratio) / ratio.mean() < 1e-9
+    assert ratio.mean() == pytest.approx(sample.attrs["radius_scale"], rel=1e-9)
+    d = 2 * wanted / 0.002
+    assert d.min() >= 0.85 and d.max() <= 1.15
+
+
+def test_sample_is_isotropic(sample):
+    # ~340 contacts: for an isotropic sample a is Rayleigh-distributed with sigma =
+    # sqrt(1 / (2 M)) ~ 0.04, mean ~ 0.05, 95th percentile ~ 0.09, so 0.1 (not method.md's
+    # 0.05, which needs thousands of contacts) separates isotropic from anisotropic here.
+    assert sample.attrs["fabric_a"] < 0.1
+    # the deviatoric stress of ~225 disks fluctuates like the force-weighted fabric (force
+    # coefficient of variation ~0.7): about 0.1 of the mean at one sigma, so 0.15 (method.md's
+    # 5 % is for large samples; this seed gives 0.11)
+    sxx, syy = sample.attrs["stress_xx"], sample.attrs["stress_yy"]
+    assert abs(sxx - syy) / (0.5 * (sxx + syy)) < 0.15
+    assert sample.attrs["mechanical_coordination_number"] >= 3.0
+    assert sample.attrs["rattlers"] < 0.2 * sample.sizes["particle"]
+
+
+def test_unreachable_porosity_is_a_clear_error():
+    config = load_config(overrides=[*SMALL[:3], "prep.target_porosity=0.12",
+                                    "prep.initial_friction=0.05", "prep.min_friction=0.02"])
+    with pytest.raises(PrepareError, match=r"out of reach: the lowest porosity reached is "
+                                           r"0\.\d{4}"):
+        prepare(config)
+
+
+def test_cli_bad_config_one_line_no_file(tmp_path, capsys):
+    out = tmp_path / "bad.nc"
+    code = cli.main(["prepare", "--set", "prep.stress=-1", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and not out.exists()
+    assert len(err.splitlines()) == 1 and "prep.stress" in err and "-1" in err
