@@ -22,8 +22,8 @@ def sheared():
     packing = dense_periodic_packing(400, 0.8e-3, 1.0e-3, 0.85, 1e5, 0.5, seed=4, threads=1)
     x0, x1, y0, y1 = packing.box
     g = 0.45e-3
-    walls = Walls.from_segments([[x0 - g, y0 - g, x1 + g, y0 - g], [x1 + g, y0 - g, x1 + g, y1 + g],
-                                 [x1 + g, y1 + g, x0 - g, y1 + g], [x0 - g, y1 + g, x0 - g, y0 - g]])
+    a, b, c, e = x0 - g, x1 + g, y0 - g, y1 + g
+    walls = Walls.from_segments([[a, c, b, c], [b, c, b, e], [b, e, a, e], [a, e, a, c]])
     height = y1 - y0 + 2 * g
     scene = packing.copy()
     scene.periodic = (False, False)
