@@ -31,8 +31,15 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .coordination import body_ids, contact_bodies
-from .stress import Period, body_centres, body_stress, contact_forces, minimum_image
+from .fabric import _axial_deg
+from .stress import (
+    Period,
+    _body_stress,
+    _branches,
+    _contact_arms,
+    _contact_set,
+    _principal,
+)
 
 __all__ = [
     "BrokenBonds",
@@ -189,49 +196,27 @@ def force_chains(
     contacts between bodies (walls and clump-internal contacts excluded)."""
     if criterion not in ("peters", "contact"):
         raise ValueError(f"criterion must be 'peters' or 'contact', got {criterion!r}")
-    x = np.asarray(x, np.float64).ravel()
-    y = np.asarray(y, np.float64).ravel()
-    r = np.asarray(radius, np.float64).ravel()
-    nxa = np.asarray(nx, np.float64).ravel()
-    nya = np.asarray(ny, np.float64).ravel()
-    fna = np.asarray(fn, np.float64).ravel()
-    clump = np.full(x.shape[0], -1) if clump is None else np.asarray(clump)
-    body, _ = body_ids(clump)
-    bi, bj, is_wall, internal = contact_bodies(contact_i, contact_j, clump)
+    c = _contact_set(x, y, radius, contact_i, contact_j, fn, ft, nx, ny, clump, period)
+    bi, bj, pair = c.bi, c.bj, c.pair
     n_contacts = bi.shape[0]
-    pair = ~is_wall & ~internal
     if strong is None:
         strong = np.zeros(n_contacts, dtype=bool)
-        strong[pair] = strong_contacts(fna[pair])
+        strong[pair] = strong_contacts(c.fn[pair])
     link = np.asarray(strong, dtype=bool).ravel() & pair
-    centre = body_centres(x, y, r, clump, period)
     cos_alpha = float(np.cos(np.radians(max_angle_deg)))
-    ci = np.asarray(contact_i, np.int64).ravel()
-    cj = np.asarray(contact_j, np.int64).ravel()
 
     if criterion == "peters":
-        sig = body_stress(
-            x, y, r, ci, cj, fn, ft, nxa, nya, clump=clump, cx=cx, cy=cy, period=period
-        )
-        sxx, syy, sxy = sig[:, 0, 0], sig[:, 1, 1], 0.5 * (sig[:, 0, 1] + sig[:, 1, 0])
-        s1 = 0.5 * (sxx + syy) + np.hypot(0.5 * (sxx - syy), sxy)
-        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        arms = _contact_arms(c, cx, cy, period)
+        aix, aiy, ajx, ajy, bjs = arms
+        sig = _body_stress(c, arms)
+        s1, _, phi = _principal(sig[:, 0, 0], sig[:, 1, 1], 0.5 * (sig[:, 0, 1] + sig[:, 1, 0]))
         ex, ey = np.cos(phi), np.sin(phi)
-        has = np.zeros(centre.shape[0], dtype=bool)
-        has[bi[~internal]] = True
+        has = np.zeros(c.n_bodies, dtype=bool)
+        has[bi[~c.internal]] = True
         has[bj[pair]] = True
         high = has & (s1 > (s1[has].mean() if has.any() else 0.0))
-        cjs = np.where(pair, cj, 0)
-        if cx is not None and cy is not None:
-            pxi = pxj = np.asarray(cx, np.float64).ravel()
-            pyi = pyj = np.asarray(cy, np.float64).ravel()
-        else:
-            pxi, pyi = x[ci] + r[ci] * nxa, y[ci] + r[ci] * nya
-            pxj, pyj = x[cjs] - r[cjs] * nxa, y[cjs] - r[cjs] * nya
-        bjs = np.where(pair, bj, 0)
         ok = link & high[bi] & high[bjs]
-        for bb, px, py in ((bi, pxi, pyi), (bjs, pxj, pyj)):
-            dx, dy = minimum_image(px - centre[bb, 0], py - centre[bb, 1], period)
+        for bb, dx, dy in ((bi, aix, aiy), (bjs, ajx, ajy)):
             norm = np.hypot(dx, dy)
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok &= np.abs(dx * ex[bb] + dy * ey[bb]) >= cos_alpha * norm
@@ -239,12 +224,11 @@ def force_chains(
 
     idx = np.flatnonzero(link)
     n_links = idx.shape[0]
-    fx, fy = contact_forces(fna, ft, nxa, nya)
     # two ends per link: on i's body the force is -F, on j's body +F
     end_body = np.concatenate([bi[idx], bj[idx]])
     end_link = np.concatenate([np.arange(n_links), np.arange(n_links)])
-    gx = np.concatenate([-fx[idx], fx[idx]])
-    gy = np.concatenate([-fy[idx], fy[idx]])
+    gx = np.concatenate([-c.fx[idx], c.fx[idx]])
+    gy = np.concatenate([-c.fy[idx], c.fy[idx]])
     order = np.argsort(end_body, kind="stable")
     roots = _join_links(
         order, end_body, end_link, gx, gy, criterion == "peters", cos_alpha, n_links
@@ -254,9 +238,7 @@ def force_chains(
     n_comp = int(comp.max()) + 1 if n_links else 0
     pairs = np.unique(np.stack([np.concatenate([comp, comp]), end_body], axis=1), axis=0)
     n_particles = np.bincount(pairs[:, 0], minlength=n_comp) if n_links else np.zeros(0, np.int64)
-    lx, ly = minimum_image(
-        centre[bj[idx], 0] - centre[bi[idx], 0], centre[bj[idx], 1] - centre[bi[idx], 1], period
-    )
+    lx, ly = _branches(c, idx, period)
     blen = np.hypot(lx, ly)
     length = np.bincount(comp, weights=blen, minlength=n_comp)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -264,7 +246,7 @@ def force_chains(
     txx = np.bincount(comp, weights=wl * lx * lx, minlength=n_comp)
     tyy = np.bincount(comp, weights=wl * ly * ly, minlength=n_comp)
     txy = np.bincount(comp, weights=wl * lx * ly, minlength=n_comp)
-    direction = np.mod(np.degrees(0.5 * np.arctan2(2.0 * txy, txx - tyy)), 180.0)
+    direction = _axial_deg(_principal(txx, tyy, txy)[2])
 
     keep = np.flatnonzero(n_particles >= min_particles)
     keep = keep[np.lexsort((-length[keep], -n_particles[keep]))]
@@ -280,5 +262,5 @@ def force_chains(
         length=length[keep],
         direction=direction[keep],
         bodies=bodies,
-        body=body,
+        body=c.body,
     )

@@ -47,6 +47,11 @@ def body_ids(clump: np.ndarray) -> tuple[np.ndarray, int]:
     return body, int(uniq.shape[0] + n_free)
 
 
+def _free_if_none(clump: np.ndarray | None, n: int) -> np.ndarray:
+    """The clump ids, or ``n`` free disks (-1) for ``None``."""
+    return np.full(n, -1) if clump is None else np.asarray(clump)
+
+
 def _members(body: np.ndarray, n_bodies: int) -> np.ndarray:
     return np.bincount(body, minlength=n_bodies)
 

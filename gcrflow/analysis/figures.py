@@ -11,8 +11,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
 
-from .coordination import contact_bodies
-from .stress import Period, minimum_image
+from .chains import strong_contacts
+from .coordination import _free_if_none, contact_bodies
+from .stress import Period, _contact_points, minimum_image
 
 __all__ = ["rose_diagram", "force_chain_map"]
 
@@ -77,7 +78,8 @@ def force_chain_map(
 ) -> Figure:
     """Map of contact forces: segments between disk centres, line width proportional to fn.
 
-    Strong contacts (``strong``, default fn > mean) are drawn dark red, weak ones grey;
+    Strong contacts (``strong``, default :func:`~gcrflow.analysis.chains.strong_contacts` of
+    the contacts between bodies: fn > mean) are drawn dark red, weak ones grey;
     compressive forces only (fn <= 0 is not drawn). Clump-internal contacts are skipped. Wall
     contacts are drawn from the centre to the disk surface when ``radius``, ``nx``, ``ny`` are
     given. Disks are outlined when ``radius`` is given; broken bonds are marked with black
@@ -90,13 +92,11 @@ def force_chain_map(
     ci = np.asarray(contact_i, np.int64).ravel()
     cj = np.asarray(contact_j, np.int64).ravel()
     fna = np.asarray(fn, np.float64).ravel()
-    clump_arr = np.full(x.shape[0], -1) if clump is None else clump
-    _, _, is_wall, internal = contact_bodies(ci, cj, clump_arr)
+    _, _, is_wall, internal = contact_bodies(ci, cj, _free_if_none(clump, x.shape[0]))
     if strong is None:
         pair = ~is_wall & ~internal
         strong = np.zeros(ci.shape[0], dtype=bool)
-        if pair.any():
-            strong[pair] = fna[pair] > fna[pair].mean() * (1 + 1e-9)
+        strong[pair] = strong_contacts(fna[pair])
     strong = np.asarray(strong, dtype=bool).ravel()
     x1 = np.full(ci.shape[0], np.nan)
     y1 = np.full(ci.shape[0], np.nan)
@@ -104,10 +104,10 @@ def force_chain_map(
     dx, dy = minimum_image(x[cj[p]] - x[ci[p]], y[cj[p]] - y[ci[p]], period)
     x1[p], y1[p] = x[ci[p]] + dx, y[ci[p]] + dy
     if radius is not None and nx is not None and ny is not None:
-        r = np.asarray(radius, np.float64).ravel()
         w = is_wall
-        x1[w] = x[ci[w]] + r[ci[w]] * np.asarray(nx, np.float64).ravel()[w]
-        y1[w] = y[ci[w]] + r[ci[w]] * np.asarray(ny, np.float64).ravel()[w]
+        px, py = _contact_points(x, y, radius, ci[w], np.asarray(nx, np.float64).ravel()[w],
+                                 np.asarray(ny, np.float64).ravel()[w], None, None)
+        x1[w], y1[w] = px, py
     draw = ~internal & np.isfinite(x1) & (fna > 0)
     fmax = fna[draw].max() if draw.any() else 1.0
     segs = np.stack([np.stack([x[ci[draw]], y[ci[draw]]], 1), np.stack([x1[draw], y1[draw]], 1)], 1)

@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .fabric import (
+    _axial_deg,
     _bin_index,
     bin_centers,
     deviator_tensor,
@@ -99,8 +100,8 @@ def force_anisotropy_bins(
     _, c_cos, d_sin = fourier2_fit(bin_center_deg, mean_ft)
     if not np.isfinite(f0) or f0 == 0:
         return _NAN_FORCE
-    theta_n = np.mod(np.degrees(0.5 * np.arctan2(b_sin, a_cos)), 180.0)
-    theta_t = np.mod(np.degrees(0.5 * np.arctan2(c_cos, -d_sin)), 180.0)
+    theta_n = _axial_deg(0.5 * np.arctan2(b_sin, a_cos))
+    theta_t = _axial_deg(0.5 * np.arctan2(c_cos, -d_sin))
     return ForceAnisotropy(
         float(f0),
         float(np.hypot(a_cos, b_sin) / f0),

@@ -27,7 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .coordination import body_ids, contact_bodies
+from .coordination import _free_if_none, body_ids, contact_bodies
+from .fabric import _axial_deg
 
 __all__ = [
     "PrincipalStress",
@@ -91,10 +92,76 @@ def contact_forces(
 
 
 def _contact_points(x, y, radius, ci, nx, ny, cx, cy):
+    """Contact points ``(cx, cy)`` when given, else the surface of disks ``ci`` along n."""
     if cx is not None and cy is not None:
         return np.asarray(cx, np.float64).ravel(), np.asarray(cy, np.float64).ravel()
     r = np.asarray(radius, np.float64).ravel()[ci]
     return x[ci] + r * nx, y[ci] + r * ny
+
+
+class _ContactSet(NamedTuple):
+    """A state as 1-D arrays, its contacts classified by body (``contact_bodies``; ``pair``:
+    between two bodies), the body centres and the forces F = (fx, fy) of i on j."""
+
+    x: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    ci: np.ndarray
+    cj: np.ndarray
+    fn: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+    body: np.ndarray
+    n_bodies: int
+    bi: np.ndarray
+    bj: np.ndarray
+    is_wall: np.ndarray
+    internal: np.ndarray
+    pair: np.ndarray
+    centre: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+
+
+def _contact_set(x, y, radius, contact_i, contact_j, fn, ft, nx, ny, clump, period):
+    """The :class:`_ContactSet` of a state (``clump=None``: free disks)."""
+    x = np.asarray(x, np.float64).ravel()
+    y = np.asarray(y, np.float64).ravel()
+    r = np.asarray(radius, np.float64).ravel()
+    fn = np.asarray(fn, np.float64).ravel()
+    nx = np.asarray(nx, np.float64).ravel()
+    ny = np.asarray(ny, np.float64).ravel()
+    clump = _free_if_none(clump, x.shape[0])
+    body, n_bodies = body_ids(clump)
+    bi, bj, is_wall, internal = contact_bodies(contact_i, contact_j, clump)
+    fx, fy = contact_forces(fn, ft, nx, ny)
+    return _ContactSet(
+        x, y, r, np.asarray(contact_i, np.int64).ravel(), np.asarray(contact_j, np.int64).ravel(),
+        fn, nx, ny, body, n_bodies, bi, bj, is_wall, internal, ~is_wall & ~internal,
+        body_centres(x, y, r, clump, period), fx, fy,
+    )
+
+
+def _branches(c: _ContactSet, sel, period):
+    """Branch vectors (minimum image) from i's body centre to j's, of the contacts ``sel``."""
+    return minimum_image(
+        c.centre[c.bj[sel], 0] - c.centre[c.bi[sel], 0],
+        c.centre[c.bj[sel], 1] - c.centre[c.bi[sel], 1],
+        period,
+    )
+
+
+def _contact_arms(c: _ContactSet, cx, cy, period):
+    """Arms x_c - c_B (minimum image) from the body centres to the contact points
+    (:func:`_contact_points`; on j's side x_j - r_j n): ``(aix, aiy, ajx, ajy, bjs)``, with
+    ``bjs`` j's body, 0 where the contact is no pair (j's arm is meaningless there)."""
+    cjs = np.where(c.pair, c.cj, 0)
+    bjs = np.where(c.pair, c.bj, 0)
+    pxi, pyi = _contact_points(c.x, c.y, c.r, c.ci, c.nx, c.ny, cx, cy)
+    pxj, pyj = _contact_points(c.x, c.y, c.r, cjs, -c.nx, -c.ny, cx, cy)
+    aix, aiy = minimum_image(pxi - c.centre[c.bi, 0], pyi - c.centre[c.bi, 1], period)
+    ajx, ajy = minimum_image(pxj - c.centre[bjs, 0], pyj - c.centre[bjs, 1], period)
+    return aix, aiy, ajx, ajy, bjs
 
 
 def love_weber_stress(
@@ -120,32 +187,16 @@ def love_weber_stress(
     ``sigma[a, b] = (1/area) sum F_a l_b`` (module notes); not symmetrised, so its
     antisymmetric part shows any moment imbalance. ``clump=None`` means free disks.
     """
-    x = np.asarray(x, np.float64).ravel()
-    y = np.asarray(y, np.float64).ravel()
-    ci = np.asarray(contact_i, np.int64).ravel()
-    cj = np.asarray(contact_j, np.int64).ravel()
-    nxa = np.asarray(nx, np.float64).ravel()
-    nya = np.asarray(ny, np.float64).ravel()
-    clump = np.full(x.shape[0], -1) if clump is None else clump
-    bi, bj, is_wall, internal = contact_bodies(ci, cj, clump)
-    centre = body_centres(x, y, radius, clump, period)
-    fx, fy = contact_forces(fn, ft, nxa, nya)
-    lx = np.zeros(ci.shape[0])
-    ly = np.zeros(ci.shape[0])
-    pair = ~is_wall & ~internal
-    dx, dy = minimum_image(
-        centre[bj[pair], 0] - centre[bi[pair], 0], centre[bj[pair], 1] - centre[bi[pair], 1], period
-    )
-    lx[pair], ly[pair] = dx, dy
-    use = pair.copy()
-    if include_walls and is_wall.any():
-        px, py = _contact_points(x, y, radius, ci, nxa, nya, cx, cy)
-        dx, dy = minimum_image(
-            px[is_wall] - centre[bi[is_wall], 0], py[is_wall] - centre[bi[is_wall], 1], period
-        )
-        lx[is_wall], ly[is_wall] = dx, dy
-        use |= is_wall
-    f = np.stack([fx[use], fy[use]], axis=1)
+    c = _contact_set(x, y, radius, contact_i, contact_j, fn, ft, nx, ny, clump, period)
+    lx = np.zeros(c.ci.shape[0])
+    ly = np.zeros(c.ci.shape[0])
+    lx[c.pair], ly[c.pair] = _branches(c, c.pair, period)
+    use = c.pair.copy()
+    if include_walls and c.is_wall.any():
+        aix, aiy = _contact_arms(c, cx, cy, period)[:2]
+        lx[c.is_wall], ly[c.is_wall] = aix[c.is_wall], aiy[c.is_wall]
+        use |= c.is_wall
+    f = np.stack([c.fx[use], c.fy[use]], axis=1)
     l_vec = np.stack([lx[use], ly[use]], axis=1)
     return f.T @ l_vec / float(area)
 
@@ -174,35 +225,21 @@ def body_stress(
     x_i + r_i n on i's side, x_j - r_j n on j's side). Used for the particle principal stress
     of the force-chain criterion of Peters et al. (2005).
     """
-    x = np.asarray(x, np.float64).ravel()
-    y = np.asarray(y, np.float64).ravel()
-    r = np.asarray(radius, np.float64).ravel()
-    ci = np.asarray(contact_i, np.int64).ravel()
-    cj = np.asarray(contact_j, np.int64).ravel()
-    nxa = np.asarray(nx, np.float64).ravel()
-    nya = np.asarray(ny, np.float64).ravel()
-    clump = np.full(x.shape[0], -1) if clump is None else clump
-    body, n_bodies = body_ids(clump)
-    bi, bj, is_wall, internal = contact_bodies(ci, cj, clump)
-    centre = body_centres(x, y, r, clump, period)
-    fx, fy = contact_forces(fn, ft, nxa, nya)
-    keep = ~internal
-    out = np.zeros((n_bodies, 2, 2))
+    c = _contact_set(x, y, radius, contact_i, contact_j, fn, ft, nx, ny, clump, period)
+    return _body_stress(c, _contact_arms(c, cx, cy, period))
+
+
+def _body_stress(c: _ContactSet, arms) -> np.ndarray:
+    """:func:`body_stress` of a contact set, given its :func:`_contact_arms`."""
+    aix, aiy, ajx, ajy, _ = arms
+    keep = ~c.internal
+    p = c.pair
+    out = np.zeros((c.n_bodies, 2, 2))
     # i's side: force -F on i, arm x_c - c_i -> contribution +F ⊗ arm
-    pxi, pyi = _contact_points(x, y, r, ci, nxa, nya, cx, cy)
-    ax, ay = minimum_image(pxi - centre[bi, 0], pyi - centre[bi, 1], period)
-    _accumulate(out, bi[keep], fx[keep], fy[keep], ax[keep], ay[keep])
+    _accumulate(out, c.bi[keep], c.fx[keep], c.fy[keep], aix[keep], aiy[keep])
     # j's side: force +F on j, arm x_c - c_j -> contribution -F ⊗ arm
-    pair = keep & ~is_wall
-    cjs = np.where(pair, cj, 0)
-    if cx is not None and cy is not None:
-        pxj, pyj = pxi, pyi
-    else:
-        pxj, pyj = x[cjs] - r[cjs] * nxa, y[cjs] - r[cjs] * nya
-    bjs = np.where(pair, bj, 0)
-    ax, ay = minimum_image(pxj - centre[bjs, 0], pyj - centre[bjs, 1], period)
-    _accumulate(out, bj[pair], -fx[pair], -fy[pair], ax[pair], ay[pair])
-    area = np.bincount(body, weights=np.pi * r**2, minlength=n_bodies)
+    _accumulate(out, c.bj[p], -c.fx[p], -c.fy[p], ajx[p], ajy[p])
+    area = np.bincount(c.body, weights=np.pi * c.r**2, minlength=c.n_bodies)
     return out / area[:, None, None]
 
 
@@ -220,13 +257,19 @@ class PrincipalStress(NamedTuple):
     theta: float  # direction of s1 in degrees, [0, 180)
 
 
+def _principal(sxx, syy, sxy):
+    """``(s1, s2, major direction in rad)`` of symmetric 2x2 tensors given by their
+    components (scalars or arrays), s1 >= s2."""
+    centre = 0.5 * (sxx + syy)
+    radius = np.hypot(0.5 * (sxx - syy), sxy)
+    return centre + radius, centre - radius, 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+
+
 def principal_stresses(sigma: np.ndarray) -> PrincipalStress:
     """Eigenvalues and major direction of the symmetric part of a 2x2 stress tensor."""
     s = 0.5 * (np.asarray(sigma, np.float64) + np.asarray(sigma, np.float64).T)
-    centre = 0.5 * (s[0, 0] + s[1, 1])
-    radius = float(np.hypot(0.5 * (s[0, 0] - s[1, 1]), s[0, 1]))
-    theta = np.mod(np.degrees(0.5 * np.arctan2(2.0 * s[0, 1], s[0, 0] - s[1, 1])), 180.0)
-    return PrincipalStress(float(centre + radius), float(centre - radius), float(theta))
+    s1, s2, phi = _principal(s[0, 0], s[1, 1], s[0, 1])
+    return PrincipalStress(float(s1), float(s2), float(_axial_deg(phi)))
 
 
 def stress_ratio(sigma: np.ndarray) -> float:

@@ -15,8 +15,12 @@ The result is a force-balanced :class:`~gcrflow.engine.state.Scene` under the en
 for any friction: the contact history is empty (no shear spring is loaded), so the shear
 forces are zero and the frictionless balance holds as it is. Velocities are zero.
 
-Cost: cell list and Verlet list with a skin, O(N) per iteration, Numba-parallel; large
-packings are tiled from a relaxed periodic packing of at most 40,000 disks (see the function).
+The forces are the engine's own kernels at unit stiffness and mass: its cell list and Verlet
+half list with a skin (:func:`gcrflow.engine.neighbors.build_pairs`), its contact law per pair
+(:func:`gcrflow.engine.pair_forces.pair_forces`) gathered per disk in a fixed order
+(:func:`~gcrflow.engine.pair_forces.gather_forces`), so a packing is the same to the bit
+whatever the thread count. Cost: O(N) per iteration, Numba-parallel; large packings are tiled
+from a relaxed periodic packing of at most 40,000 disks (see the function).
 """
 
 from __future__ import annotations
@@ -27,160 +31,67 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from gcrflow.engine.neighbors import bin_particles, build_pairs, minimum_image, transpose_pairs
+from gcrflow.engine.pair_forces import gather_forces, pair_forces
 from gcrflow.engine.state import Material, Scene
 
 __all__ = ["PackingReport", "dense_periodic_packing", "packing_report"]
 
 
 # --------------------------------------------------------------------------------------------
-# neighbour search: square cells, full Verlet list (each pair listed from both ends, so the
-# force loop writes only its own particle and runs in parallel without atomics)
+# forces: the engine's neighbour half list, contact law and gather (gcrflow.engine), at unit
+# stiffness and mass; every sum runs in a fixed order, so the bits do not depend on the threads
 # --------------------------------------------------------------------------------------------
 
-
-@njit(cache=True, error_model="numpy")
-def _wrap(d, length):
-    return d - length * np.floor(d / length + 0.5)
-
-
-@njit(cache=True, error_model="numpy")
-def _bin(pos, lx, ly, cell):
-    ncx = max(1, int(lx / cell))
-    ncy = max(1, int(ly / cell))
-    sx = lx / ncx
-    sy = ly / ncy
-    n = pos.shape[0]
-    cell_of = np.empty(n, np.int64)
-    counts = np.zeros(ncx * ncy + 1, np.int64)
-    for i in range(n):
-        cx = int(np.floor(pos[i, 0] / sx)) % ncx
-        cy = int(np.floor(pos[i, 1] / sy)) % ncy
-        c = cy * ncx + cx
-        cell_of[i] = c
-        counts[c + 1] += 1
-    start = np.cumsum(counts)
-    fill = start[:-1].copy()
-    items = np.empty(n, np.int64)
-    for i in range(n):
-        c = cell_of[i]
-        items[fill[c]] = i
-        fill[c] += 1
-    return ncx, ncy, start, items, cell_of
+#: the engine's contact law (``pair_forces``) reduced to its normal spring, kn = 1: no
+#: friction, dashpot, rolling or bonds
+_UNIT_SPRING = (1.0, 0.0, 0.0, None, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True, error_model="numpy")
-def _scan(i, pos, radius, lx, ly, skin, grid, out, base, write):
-    ncx, ncy, start, items, cell_of = grid
-    cx0 = cell_of[i] % ncx
-    cy0 = cell_of[i] // ncx
-    cells = np.empty(9, np.int64)
-    m = 0
-    for oy in range(-1, 2):
-        for ox in range(-1, 2):
-            c = ((cy0 + oy) % ncy) * ncx + (cx0 + ox) % ncx
-            seen = False
-            for q in range(m):
-                if cells[q] == c:
-                    seen = True
-            if not seen:
-                cells[m] = c
-                m += 1
-    k = 0
-    for q in range(m):
-        c = cells[q]
-        for t in range(start[c], start[c + 1]):
-            j = items[t]
-            if j == i:
-                continue
-            dx = _wrap(pos[i, 0] - pos[j, 0], lx)
-            dy = _wrap(pos[i, 1] - pos[j, 1], ly)
-            cut = radius[i] + radius[j] + skin
-            if dx * dx + dy * dy < cut * cut:
-                if write:
-                    out[base + k] = j
-                k += 1
-    return k
+def _neighbours(pos, radius, fixed, box, period, skin, cell):
+    """The engine's Verlet half list (``row_start``, ``pair_j``) and its transposed index."""
+    row_start, pair_j = build_pairs(pos, radius, None, fixed, box, period, skin, cell, None, None)
+    tr_start, tr_pair = transpose_pairs(pos.shape[0], row_start, pair_j)
+    return row_start, pair_j, tr_start, tr_pair
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _full_list(pos, radius, lx, ly, skin, cell):
-    n = pos.shape[0]
-    grid = _bin(pos, lx, ly, cell)
-    counts = np.zeros(n + 1, np.int64)
-    dummy = np.empty(0, np.int64)
-    for i in prange(n):
-        counts[i + 1] = _scan(i, pos, radius, lx, ly, skin, grid, dummy, 0, False)
-    row = np.cumsum(counts)
-    nbr = np.empty(row[n], np.int64)
-    for i in prange(n):
-        _scan(i, pos, radius, lx, ly, skin, grid, nbr, row[i], True)
-    return row, nbr
+def _particle_sums(force, vel, per):
+    """Per particle, to ``per``: (squared net force, power F . v)."""
+    for i in prange(force.shape[0]):
+        fx = force[i, 0]
+        fy = force[i, 1]
+        per[i, 0] = fx * fx + fy * fy
+        per[i, 1] = fx * vel[i, 0] + fy * vel[i, 1]
 
 
 @njit(cache=True, error_model="numpy")
-def _near(d, length):
-    """Minimum image of a separation known to be shorter than 1.5 periods."""
-    if d > 0.5 * length:
-        return d - length
-    if d < -0.5 * length:
-        return d + length
-    return d
+def _overlap_forces(pos, vel, radius, inv_mass, row_start, pair_j, tr_start, tr_pair, period,
+                    pair_f, pair_fn, force, per):
+    """Net force of unit-stiffness overlaps, written to ``force`` (per pair, then gathered).
 
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force, per):
-    """Net force of unit-stiffness overlaps, written to ``force``; per particle, ``per``
-    receives (touching pairs, sum of their overlaps, largest overlap / smaller radius,
-    squared net force, power F . v), reduced by :func:`_reduce` in a fixed order."""
-    n = pos.shape[0]
-    for i in prange(n):
-        fx = 0.0
-        fy = 0.0
-        touching = 0.0
-        total = 0.0
-        worst = 0.0
-        for k in range(row[i], row[i + 1]):
-            j = nbr[k]
-            dx = _near(pos[i, 0] - pos[j, 0], lx)
-            dy = _near(pos[i, 1] - pos[j, 1], ly)
-            rs = radius[i] + radius[j]
-            d2 = dx * dx + dy * dy
-            if d2 < rs * rs:
-                r = np.sqrt(d2)
-                ov = rs - r
-                if r > 0.0:
-                    fx += ov * dx / r
-                    fy += ov * dy / r
-                worst = max(worst, ov / min(radius[i], radius[j]))
-                touching += 1.0
-                total += ov
-        force[i, 0] = fx
-        force[i, 1] = fy
-        per[i, 0] = touching
-        per[i, 1] = total
-        per[i, 2] = worst
-        per[i, 3] = fx * fx + fy * fy
-        per[i, 4] = fx * vel[i, 0] + fy * vel[i, 1]
-
-
-@njit(cache=True, error_model="numpy")
-def _reduce(per):
-    """Serial sums (and maxima) of the per-particle columns: the same bits whatever the
-    thread count. Returns (touching, total overlap, worst, max F^2, sum F^2, power)."""
-    touching = 0.0
+    Returns (contacts, total overlap, max F^2, sum F^2, power F . v), summed serially in a
+    fixed order: the same bits whatever the thread count. With the overlap limit at 0 the
+    engine's count of pairs over the limit is the count of touching pairs.
+    """
+    touching, _ = pair_forces(
+        pos, vel, None, radius, inv_mass, row_start, pair_j, None, None, None, None, None, None,
+        None, None, None, _UNIT_SPRING, period, 0.0, False, 0, 0.0, pair_f, None, pair_fn,
+    )
+    gather_forces(row_start, tr_start, tr_pair, pair_f, None, force, None)
+    _particle_sums(force, vel, per)
     total = 0.0
-    worst = 0.0
+    for k in range(pair_fn.shape[0]):
+        total += pair_fn[k]  # 0 for a pair out of contact
     f_max2 = 0.0
     f_sum2 = 0.0
     power = 0.0
     for i in range(per.shape[0]):
-        touching += per[i, 0]
-        total += per[i, 1]
-        worst = max(worst, per[i, 2])
-        f_max2 = max(f_max2, per[i, 3])
-        f_sum2 += per[i, 3]
-        power += per[i, 4]
-    return int(touching), total, worst, f_max2, f_sum2, power
+        f_max2 = max(f_max2, per[i, 0])
+        f_sum2 += per[i, 0]
+        power += per[i, 1]
+    return touching, total, f_max2, f_sum2, power
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -234,20 +145,27 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
 
     Stops when the RMS net force falls below ``f_tol`` times the mean contact force. Every
     ``max_iter // log.shape[0]`` iterations a row (iteration, max force, RMS force, contacts)
-    goes to ``log``. Returns (iterations, RMS net force over the mean contact force, largest
-    overlap ratio, contacts, rebuilds).
+    goes to ``log``. Returns (iterations, RMS net force over the mean contact force,
+    contacts, rebuilds).
     """
     n = pos.shape[0]
     f_inc = 1.1
     f_dec = 0.5
     f_alpha = 0.99
     dt_min = 0.02 * dt0
+    box = (0.0, lx, 0.0, ly)
+    period = (lx, ly)
+    fixed = np.zeros(n, np.int64)
+    inv_mass = np.ones(n)
     vel = np.zeros((n, 2))
     force = np.zeros((n, 2))
-    per = np.zeros((n, 5))
+    per = np.zeros((n, 2))
     ref = np.empty((n, 2))
     _wrap_all(pos, ref, lx, ly)
-    row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
+    row_start, pair_j, tr_start, tr_pair = _neighbours(pos, radius, fixed, box, period, skin,
+                                                       cell)
+    pair_f = np.zeros((pair_j.shape[0], 2))
+    pair_fn = np.zeros(pair_j.shape[0])
     rebuilds = 1
     dt = dt0
     alpha = alpha0
@@ -256,15 +174,17 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
     v2 = 0.0
     log_every = max(1, max_iter // max(1, log.shape[0]))
     while True:
-        _overlap_forces(pos, vel, radius, row, nbr, lx, ly, force, per)
-        touching, total, worst, f_max2, f_sum2, power = _reduce(per)
+        touching, total, f_max2, f_sum2, power = _overlap_forces(
+            pos, vel, radius, inv_mass, row_start, pair_j, tr_start, tr_pair, period, pair_f,
+            pair_fn, force, per,
+        )
         f_rms = np.sqrt(f_sum2 / n)
         if it % log_every == 0 and it // log_every < log.shape[0]:
             k = it // log_every
             log[k, 0] = it
             log[k, 1] = np.sqrt(f_max2)
             log[k, 2] = f_rms
-            log[k, 3] = touching // 2
+            log[k, 3] = touching
         if touching == 0 or f_rms < f_tol * total / touching or it >= max_iter:
             break
         back = False
@@ -291,13 +211,31 @@ def _fire(pos, radius, lx, ly, skin, cell, dt0, dt_max, max_step, f_tol, max_ite
             travel2 = max(travel2, per[i, 1])
         if travel2 > 0.25 * skin * skin:
             _wrap_all(pos, ref, lx, ly)
-            row, nbr = _full_list(pos, radius, lx, ly, skin, cell)
+            row_start, pair_j, tr_start, tr_pair = _neighbours(pos, radius, fixed, box, period,
+                                                               skin, cell)
+            pair_f = np.zeros((pair_j.shape[0], 2))
+            pair_fn = np.zeros(pair_j.shape[0])
             rebuilds += 1
         it += 1
     _wrap_all(pos, ref, lx, ly)
-    mean_force = total / touching if touching else 0.0
-    ratio = f_rms / mean_force if touching else 0.0
-    return it, ratio, worst, touching // 2, rebuilds
+    ratio = f_rms / (total / touching) if touching else 0.0
+    return it, ratio, touching, rebuilds
+
+
+def _touching_pairs(pos, radius, box, period):
+    """Pairs ``i < j`` with centre distance below r_i + r_j, that distance and the contacts
+    of every disk, O(N): the engine's half list without skin, minimum image along the
+    periodic directions (``period`` as the engine's: None or (Lx, Ly), 0 = not periodic)."""
+    n = pos.shape[0]
+    row_start, pair_j = build_pairs(pos, radius, None, np.zeros(n, np.int64), box, period, 0.0,
+                                    2.0 * float(radius.max()), None, None)
+    i = np.repeat(np.arange(n), np.diff(row_start))
+    d = pos[i] - pos[pair_j]
+    dx, dy = minimum_image(d[:, 0].copy(), d[:, 1].copy(), period)
+    dist = np.hypot(dx, dy)
+    touch = dist < radius[i] + radius[pair_j]
+    i, j = i[touch], pair_j[touch]
+    return i, j, dist[touch], np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
 
 
 # --------------------------------------------------------------------------------------------
@@ -322,22 +260,12 @@ def packing_report(scene: Scene) -> PackingReport:
     """Coordination and overlaps of a periodic (or bounded) disk scene, O(N)."""
     pos = np.ascontiguousarray(scene.pos, dtype=np.float64)
     radius = np.ascontiguousarray(scene.radius, dtype=np.float64)
-    xmin, xmax, ymin, ymax = scene.box
-    lx = (xmax - xmin) if scene.periodic[0] else 4.0 * (xmax - xmin + radius.max())
-    ly = (ymax - ymin) if scene.periodic[1] else 4.0 * (ymax - ymin + radius.max())
-    shifted = pos - np.array([xmin, ymin])
-    row, nbr = _full_list(shifted, radius, lx, ly, 0.0, 2.0 * float(radius.max()))
-    i = np.repeat(np.arange(pos.shape[0]), np.diff(row))
-    keep = i < nbr
-    i, j = i[keep], nbr[keep]
-    d = shifted[i] - shifted[j]
-    d[:, 0] -= lx * np.floor(d[:, 0] / lx + 0.5)
-    d[:, 1] -= ly * np.floor(d[:, 1] / ly + 0.5)
-    dist = np.hypot(d[:, 0], d[:, 1])
-    touch = dist < radius[i] + radius[j]
-    i, j, dist = i[touch], j[touch], dist[touch]
+    xmin, xmax, ymin, ymax = (float(v) for v in scene.box)
+    lx = (xmax - xmin) if scene.periodic[0] else 0.0
+    ly = (ymax - ymin) if scene.periodic[1] else 0.0
+    period = (lx, ly) if (lx > 0 or ly > 0) else None
+    i, j, dist, z = _touching_pairs(pos, radius, (xmin, xmax, ymin, ymax), period)
     overlap = radius[i] + radius[j] - dist
-    z = np.bincount(i, minlength=pos.shape[0]) + np.bincount(j, minlength=pos.shape[0])
     rattler = z < 2
     n_mech = int(np.count_nonzero(~rattler))
     contacts_mech = int(np.count_nonzero(~rattler[i] & ~rattler[j]))
@@ -358,17 +286,21 @@ def _relax(pos, radius, length, balance, max_iterations):
     d_mean = 2.0 * float(np.mean(radius))
     skin = 0.3 * d_mean
     cell = 2.0 * float(radius.max()) + skin
+    box = (0.0, length, 0.0, length)
+    period = (length, length)
+    # relax the disks in cell order (the engine's binning), so that neighbours are near in
+    # memory; they go back to their own order afterwards
+    order = bin_particles(pos, box, cell, period)[3]
+    moved = np.ascontiguousarray(pos[order])
     # unit mass and stiffness: omega_max^2 <= 2 Z k / m, so dt 0.4 is stable up to Z = 12;
     # FIRE backs off by itself where it is not
-    iterations, ratio, _, contacts, _ = _fire(
-        pos, radius, length, length, skin, cell, 0.05, 0.4, 0.05 * float(radius.min()),
-        float(balance), int(max_iterations), np.zeros((0, 4)),
+    iterations, ratio, contacts, _ = _fire(
+        moved, np.ascontiguousarray(radius[order]), length, length, skin, cell, 0.05, 0.4,
+        0.05 * float(radius.min()), float(balance), int(max_iterations), np.zeros((0, 4)),
     )
-    row, nbr = _full_list(pos, radius, length, length, 0.0, cell)
-    per = np.zeros((radius.shape[0], 5))
-    _overlap_forces(pos, np.zeros_like(pos), radius, row, nbr, length, length,
-                    np.zeros_like(pos), per)
-    return iterations, ratio, contacts, per[:, 0].astype(np.int64)
+    pos[order] = moved
+    per_disk = _touching_pairs(pos, radius, box, period)[3]
+    return iterations, ratio, contacts, per_disk
 
 
 def dense_periodic_packing(
