@@ -174,6 +174,48 @@ def build_parser() -> argparse.ArgumentParser:
                    help="friction coefficient of the sliding criterion (default: the state's "
                         "friction attribute)")
     p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser(
+        "prepare", help="isotropic dense sample by radius expansion with friction decrease",
+        description="Build the isotropic dense sample of the config (method.md stage 1, "
+                    "docs/config.md: sample.*, prep.*, contact.*, seed) and write it with its "
+                    "porosity, coordination numbers, fabric, stress and provenance to OUT.nc.",
+    )
+    p.add_argument("--config", default=None, metavar="FILE.yaml",
+                   help="study config (default params/config.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one dotted config key (repeatable), e.g. prep.stress=2000")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="output sample file (written at the end, atomically)")
+    p.set_defaults(func=cmd_prepare)
+
+    p = sub.add_parser(
+        "bench", help="engine speed against LAMMPS on the same dense state (BENCHMARKS.md)",
+        description="Build the benchmark's dense periodic frictional packing at each size, run "
+                    "the same steps in gcrflow and LAMMPS, check the end states agree and "
+                    "print particle-steps per second, the ratio at equal cores and the extras "
+                    "(start-up, memory, specialisation, everything on, particle order).",
+    )
+    p.add_argument("--sizes", default="5000,22500,90000,360000", metavar="N[:STEPS],...",
+                   help="disk counts, each optionally with its own step count "
+                        "(default 5000,22500,90000,360000)")
+    p.add_argument("--steps", type=_int_at_least(1), default=1000, metavar="N",
+                   help="steps per run where a size gives none (default 1000)")
+    p.add_argument("--threads", default="1,2", metavar="T,...",
+                   help="gcrflow threads and LAMMPS MPI ranks to compare (default 1,2)")
+    p.add_argument("--repeats", type=_int_at_least(1), default=3, metavar="R",
+                   help="runs per measurement; the median is reported (default 3)")
+    p.add_argument("--skip", default="", metavar="WHAT,...",
+                   help="leave out any of lammps, startup, memory, specialize, full, order")
+    p.add_argument("--max-wait", type=_non_negative_float, default=1800.0, metavar="SECONDS",
+                   help="time budget, over the whole benchmark, for waiting for a quiet "
+                        "machine and repeating disturbed runs (default 1800; 0: none)")
+    p.add_argument("--workdir", type=Path, default=None, metavar="DIR",
+                   help="keep the scene files, LAMMPS inputs and logs here (default: a "
+                        "temporary directory, removed)")
+    p.add_argument("--out", type=_out_path, default=None, metavar="RESULTS.json",
+                   help="also write every measurement as JSON (atomically)")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 
@@ -398,6 +440,89 @@ def cmd_analyze(args, argv) -> int:
              result.attrs["fabric_a"], result.attrs["stress_xx"], result.attrs["stress_yy"])
     for path in fig_paths.values():
         log.info("wrote %s", path)
+    return EXIT_OK
+
+
+# ---- prepare
+
+
+def cmd_prepare(args, argv) -> int:
+    from gcrflow.config import load_config
+    from gcrflow.io.scene import write_dataset
+    from gcrflow.sample.prepare import prepare
+
+    try:
+        config = load_config(args.config, args.overrides)
+    except ValueError as exc:  # ConfigError: names the file, the key and the value
+        raise CLIError(str(exc)) from None
+    try:
+        ds = prepare(config, command=_command_line(argv))
+    except _engine_errors() as exc:  # PrepareError is a ValueError
+        raise CLIError(f"prepare: {exc}") from None
+    try:
+        write_dataset(ds, args.out)
+    except OSError as exc:
+        raise CLIError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
+    log.info("wrote %s: %d disks, porosity %.4f, stress_xx = %.4g Pa, stress_yy = %.4g Pa",
+             args.out, ds.sizes["particle"], ds.attrs["porosity"], ds.attrs["stress_xx"],
+             ds.attrs["stress_yy"])
+    return EXIT_OK
+
+
+# ---- bench
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"--{what}: expected integers separated by commas, got {text!r}") from None
+    if not values:
+        raise CLIError(f"--{what}: no values given")
+    return values
+
+
+def cmd_bench(args, argv) -> int:
+    import numba
+
+    from gcrflow import bench
+
+    try:
+        sizes = bench.parse_sizes(args.sizes, args.steps)
+    except ValueError as exc:
+        raise CLIError(f"--sizes: {exc}") from None
+    threads = _int_list(args.threads, "threads")
+    top = numba.config.NUMBA_NUM_THREADS
+    bad = [t for t in threads if not 1 <= t <= top]
+    if bad:
+        raise CLIError(f"--threads: {bad[0]} is outside 1..{top} (Numba's thread count)")
+    skip = {w.strip() for w in args.skip.split(",") if w.strip()}
+    unknown = sorted(skip - set(bench.EXTRAS))
+    if unknown:
+        raise CLIError(f"--skip: unknown {unknown[0]!r}, expected some of "
+                       f"{', '.join(bench.EXTRAS)}")
+    if args.workdir is not None and args.workdir.exists() and not args.workdir.is_dir():
+        raise CLIError(f"--workdir {args.workdir}: exists and is not a directory")
+    try:
+        result = bench.run_benchmark(sizes, threads, repeats=args.repeats, skip=skip,
+                                     workdir=args.workdir,
+                                     quiet=bench.Quiet(budget=args.max_wait))
+    except FileNotFoundError as exc:
+        raise CLIError(f"{exc} (use --skip lammps to time gcrflow alone)") from None
+    except (RuntimeError, ValueError) as exc:
+        raise CLIError(f"bench: {exc}") from None
+    result["command"] = _command_line(argv)
+    print(bench.markdown_report(result))
+    failed = [f"{e['n']} disks, {r} rank(s)" for e in result["sizes"]
+              for r, a in e["agreement"].items() if not a["ok"]]
+    if args.out is not None:
+        try:
+            bench.write_json(result, args.out)
+        except OSError as exc:
+            raise CLIError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
+        log.info("wrote %s", args.out)
+    if failed:
+        raise CLIError("end states of gcrflow and LAMMPS disagree: " + "; ".join(failed))
     return EXIT_OK
 
 

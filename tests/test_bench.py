@@ -1,0 +1,103 @@
+"""Smoke test of the benchmark harness (``gcrflow bench``, ``gcrflow.bench``) on a tiny size.
+
+No timing is asserted: only that every piece runs, the JSON has its fields, LAMMPS (when
+installed) agrees with the engine, and bad options give one error line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from gcrflow import bench, cli
+
+HAVE_LMP = shutil.which("lmp") is not None
+TINY = 300
+
+
+def test_sizes_and_tolerances():
+    assert bench.parse_sizes("5000, 22_500,360000:200", 1000) == [
+        (5000, 1000), (22500, 1000), (360000, 200)]
+    for bad in ("", "abc", "100", "5000:0"):
+        with pytest.raises(ValueError):
+            bench.parse_sizes(bad, 10)
+    assert bench.tolerances(200) == dict(stress=1e-10, grazing=1e-9)
+    assert bench.tolerances(50)["stress"] == 1e-10
+    assert bench.tolerances(400)["stress"] == pytest.approx(1e-9)
+
+
+def test_lammps_log_parser():
+    text = "\n".join([
+        "  1 by 2 by 1 MPI processor grid",
+        "Per MPI rank memory allocation (min/avg/max) = 5.5 | 5.75 | 6 Mbytes",
+        "   Step   Atoms   c_pvir[1]   c_pvir[2]   c_pvir[4]   c_csum",
+        "       0     300         1.5           2        0.25      600",
+        "      10     300         1.0           3        0.5       598",
+        "Loop time of 0.125 on 2 procs for 10 steps with 300 atoms",
+        "Pair    | 0.05       | 0.06       | 0.07       |   1.0 | 48.00",
+        "Other   |            | 0.01       |            |       |  8.00",
+        "Neighbor list builds = 3",
+    ])
+    out = bench.parse_lammps_log(text)
+    assert out["loop_time"] == 0.125 and out["procs"] == 2 and out["grid_ranks"] == 2
+    assert out["sections"] == {"Pair": 0.06, "Other": 0.01}  # the average column
+    assert out["memory_mb_per_rank"] == 5.75 and out["neighbor_builds"] == 3
+    assert out["pressure"] == [[1.0, 0.5], [0.5, 3.0]] and out["contacts"] == 299
+
+
+def test_variant_scenes_keep_the_disks():
+    scene, dt = bench.benchmark_state(TINY)
+    assert dt > 0 and scene.periodic == (True, True)
+    ordered = bench.cell_sorted(scene)
+    assert sorted(ordered.radius.tolist()) == sorted(scene.radius.tolist())
+    full = bench.everything_scene(scene)
+    assert full.count == scene.count and full.clump_count >= 1 and full.bonds.count >= 1
+    assert full.walls.count == 2 and full.periodic == (True, False)
+    mat = full.material
+    assert mat.rolling_friction > 0 and mat.damping_ratio > 0 and mat.local_damping > 0
+
+
+def test_bench_command_runs_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    skip = "startup,memory,specialize,full,order" + ("" if HAVE_LMP else ",lammps")
+    code = cli.main(["-q", "bench", "--sizes", f"{TINY}:20", "--threads", "1",
+                     "--repeats", "1", "--skip", skip, "--max-wait", "0",
+                     "--workdir", str(tmp_path / "work"), "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "| disks | steps | cores |" in captured.out
+    res = json.loads(out.read_text())
+    assert res["statistic"] == "median" and res["machine"]["nproc"] >= 1
+    (entry,) = res["sizes"]
+    assert entry["n"] == TINY and entry["steps"] == 20
+    g = entry["gcrflow"]["1"]
+    assert g["rate"] > 0 and len(g["all"]) == 1 and "load1" in g["loads"][0]
+    assert (tmp_path / "work" / f"n{TINY}" / "scene.nc").exists()
+    if HAVE_LMP:
+        lam = entry["lammps"]["1"]
+        assert lam["rate"] > 0 and lam["contacts"] > 0
+        assert entry["agreement"]["1"]["ok"]
+        assert entry["ratio"]["1"] == pytest.approx(g["rate"] / lam["rate"])
+        assert (tmp_path / "work" / f"n{TINY}" / "data.lmp").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--sizes", "5000:x"], "--sizes: expected N or N:STEPS"),
+    (["--threads", "0"], "--threads: 0 is outside"),
+    (["--threads", "a"], "--threads: expected integers"),
+    (["--skip", "nothing"], "--skip: unknown 'nothing'"),
+    (["--repeats", "0"], "must be >= 1"),
+])
+def test_bad_options_are_one_error_line(argv, message, capsys):
+    assert cli.main(["bench", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("gcrflow: error: ") and message in err[0]
+
+
+def test_stress_difference_uses_lammps_xy_as_sigma_yx():
+    s = np.array([[1.0, 9.0], [0.5, 2.0]])
+    p = np.array([[1.0, 0.5], [0.5, 2.0]])
+    assert bench.stress_difference(s, p) == 0.0
