@@ -143,20 +143,15 @@ def drift_clumps(com, cvel, cangle, comega, dt):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def place_members(pos, vel, omega, com, cvel, cangle, comega, cstart, cmembers, offsets):
-    """Members follow their clump rigidly: position, velocity and spin."""
+    """Members follow their clump rigidly: position, then velocity and spin."""
     for c in prange(com.shape[0]):
         cs = np.cos(cangle[c])
         sn = np.sin(cangle[c])
         for q in range(cstart[c], cstart[c + 1]):
             i = cmembers[q]
-            rx = cs * offsets[i, 0] - sn * offsets[i, 1]
-            ry = sn * offsets[i, 0] + cs * offsets[i, 1]
-            pos[i, 0] = com[c, 0] + rx
-            pos[i, 1] = com[c, 1] + ry
-            vel[i, 0] = cvel[c, 0] - comega[c] * ry
-            vel[i, 1] = cvel[c, 1] + comega[c] * rx
-            if omega is not None:
-                omega[i] = comega[c]
+            pos[i, 0] = com[c, 0] + cs * offsets[i, 0] - sn * offsets[i, 1]
+            pos[i, 1] = com[c, 1] + sn * offsets[i, 0] + cs * offsets[i, 1]
+    member_velocities(vel, omega, cangle, cvel, comega, cstart, cmembers, offsets)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
