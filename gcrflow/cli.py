@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import gcrflow
@@ -175,19 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "friction attribute)")
     p.set_defaults(func=cmd_analyze)
 
-    p = sub.add_parser(
-        "prepare", help="isotropic dense sample by radius expansion with friction decrease",
-        description="Build the isotropic dense sample of the config (method.md stage 1, "
-                    "docs/config.md: sample.*, prep.*, contact.*, seed) and write it with its "
-                    "porosity, coordination numbers, fabric, stress and provenance to OUT.nc.",
-    )
-    p.add_argument("--config", default=None, metavar="FILE.yaml",
-                   help="study config (default params/config.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one dotted config key (repeatable), e.g. prep.stress=2000")
-    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
-                   help="output sample file (written at the end, atomically)")
-    p.set_defaults(func=cmd_prepare)
+    for stage in STAGES:
+        _add_stage_parser(sub, stage)
 
     p = sub.add_parser(
         "bench", help="engine speed against LAMMPS on the same dense state (BENCHMARKS.md)",
@@ -443,30 +433,98 @@ def cmd_analyze(args, argv) -> int:
     return EXIT_OK
 
 
-# ---- prepare
+# ---- the study stages: config (+ input datasets) in, dataset(s) out
 
 
-def cmd_prepare(args, argv) -> int:
+@dataclass(frozen=True)
+class Stage:
+    """One study stage command (``shared/docs/datasets.md``): ``function`` ("module:name") is
+    called as ``function(config, *input_datasets, command=..., sources=[paths])`` and returns an
+    ``xarray.Dataset`` or a :class:`gcrflow.io.stage.StageOutput` (main + extras written beside
+    ``--out``). It raises ``ValueError`` (or a subclass) or ``SimulationError`` on bad input or
+    an unreachable target, which becomes one error line and exit status 2."""
+
+    name: str
+    function: str
+    help: str
+    description: str
+    inputs: tuple[str, ...] = ()  # metavars of the input files, e.g. ("SAMPLE.nc",)
+
+
+#: every stage command; a new stage adds one entry here
+STAGES: tuple[Stage, ...] = (
+    Stage("prepare", "gcrflow.sample.prepare:prepare",
+          "isotropic dense sample by radius expansion with friction decrease",
+          "Build the isotropic dense sample of the config (method.md stage 1, docs/config.md: "
+          "sample.*, prep.*, contact.*, seed) and write it with its porosity, coordination "
+          "numbers, fabric, stress and provenance to OUT.nc."),
+)
+
+
+def _add_stage_parser(sub, stage: Stage) -> None:
+    p = sub.add_parser(stage.name, help=stage.help, description=stage.description)
+    for metavar in stage.inputs:
+        p.add_argument(metavar.split(".")[0].lower(), metavar=metavar,
+                       help=f"input file ({metavar})")
+    p.add_argument("--config", default=None, metavar="FILE.yaml",
+                   help="study config (default params/config.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one dotted config key (repeatable), e.g. prep.stress=2000")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="output file (written at the end, atomically; extra datasets of the "
+                        "stage go beside it as OUT_name.nc)")
+    p.set_defaults(func=cmd_stage, stage=stage)
+
+
+def _stage_function(stage: Stage):
+    import importlib
+
+    module, name = stage.function.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def cmd_stage(args, argv) -> int:
+    """Run one study stage: validate the config, open the inputs, compute, write all outputs
+    at the end (all or nothing)."""
     from gcrflow.config import load_config
-    from gcrflow.io.scene import write_dataset
-    from gcrflow.sample.prepare import prepare
+    from gcrflow.io.scene import SceneError, open_scene_dataset
+    from gcrflow.io.stage import StageOutput, write_stage_output
 
+    stage = args.stage
     try:
         config = load_config(args.config, args.overrides)
     except ValueError as exc:  # ConfigError: names the file, the key and the value
         raise CLIError(str(exc)) from None
+    sources = [getattr(args, m.split(".")[0].lower()) for m in stage.inputs]
+    inputs = []
+    for path in sources:
+        try:
+            inputs.append(open_scene_dataset(path))
+        except SceneError as exc:
+            raise CLIError(str(exc)) from None
     try:
-        ds = prepare(config, command=_command_line(argv))
-    except _engine_errors() as exc:  # PrepareError is a ValueError
-        raise CLIError(f"prepare: {exc}") from None
+        output = _stage_function(stage)(config, *inputs, command=_command_line(argv),
+                                        sources=sources)
+    except _engine_errors() as exc:  # stage errors are ValueErrors naming the culprit
+        raise CLIError(f"{stage.name}: {exc}") from None
+    if not isinstance(output, StageOutput):
+        output = StageOutput(output)
     try:
-        write_dataset(ds, args.out)
+        paths = write_stage_output(output, args.out)
     except OSError as exc:
-        raise CLIError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
-    log.info("wrote %s: %d disks, porosity %.4f, stress_xx = %.4g Pa, stress_yy = %.4g Pa",
-             args.out, ds.sizes["particle"], ds.attrs["porosity"], ds.attrs["stress_xx"],
-             ds.attrs["stress_yy"])
+        what = exc.filename if exc.filename else args.out
+        raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
+    main = output.main
+    facts = ", ".join(f"{k} = {main.attrs[k]:.4g}" for k in STAGE_SUMMARY.get(stage.name, ())
+                      if k in main.attrs)
+    log.info("wrote %s%s", ", ".join(map(str, paths)), f": {facts}" if facts else "")
     return EXIT_OK
+
+
+#: the attributes the closing log line of each stage shows
+STAGE_SUMMARY: dict[str, tuple[str, ...]] = {
+    "prepare": ("porosity", "stress_xx", "stress_yy", "coordination_number", "fabric_a"),
+}
 
 
 # ---- bench

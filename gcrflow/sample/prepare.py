@@ -160,9 +160,10 @@ def _state_attrs(result, width: float, height: float) -> dict:
     }
 
 
-def prepare(config: dict, *, command: str | None = None) -> xr.Dataset:
+def prepare(config: dict, *, command: str | None = None, sources=()) -> xr.Dataset:
     """The prepared sample of ``config`` (resolved, e.g. by :func:`gcrflow.config.load_config`)
-    as a scene dataset with the stage's attributes, time series and provenance."""
+    as a scene dataset with the stage's attributes, time series and provenance. ``sources``
+    (input file paths, recorded in provenance) is empty: the stage reads no file."""
     from gcrflow.io.provenance import provenance_attrs
     from gcrflow.io.scene import scene_to_dataset
 
@@ -284,7 +285,8 @@ def prepare(config: dict, *, command: str | None = None) -> xr.Dataset:
                                         attrs={"units": units[key], "long_name": meaning[key]})
     wall_time = time.perf_counter() - started
     ds.attrs.update(provenance_attrs(
-        command or "gcrflow.sample.prepare.prepare(config)", config, int(config["seed"]), [],
+        command or "gcrflow.sample.prepare.prepare(config)", config, int(config["seed"]),
+        list(sources),
         wall_time, steps,
         title=f"gcrflow prepare: isotropic dense {s['geometry']} sample",
         summary=f"{scene.count} disks prepared by radius expansion with friction decrease "
