@@ -29,3 +29,13 @@ def test_documented_defaults_match_the_code():
     assert defaults["energy_every"] == 100
     material_defaults = {f.name: f.default for f in dataclasses.fields(Material)}
     assert material_defaults["density"] == 2650.0 and "| 2650 |" in DOC
+
+
+def test_every_command_has_a_section_in_docs_cli():
+    from gcrflow.cli import build_parser
+
+    cli_doc = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    missing = [name for name in sub.choices if f"## `gcrflow {name}`" not in cli_doc]
+    assert not missing, f"docs/cli.md lacks a section for {missing}"

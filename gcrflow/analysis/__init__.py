@@ -53,6 +53,7 @@ from .forces import (
     force_anisotropy_tensor,
     mean_force_by_bin,
     stress_force_fabric_ratio,
+    unbalanced_force_ratio,
 )
 from .stress import (
     PrincipalStress,
@@ -114,6 +115,7 @@ __all__ = [
     "strong_contacts",
     "stress_force_fabric_ratio",
     "stress_ratio",
+    "unbalanced_force_ratio",
 ]
 
 

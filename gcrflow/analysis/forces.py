@@ -189,3 +189,46 @@ def stress_force_fabric_ratio(
     if second_order:
         ratio /= 1.0 + 0.5 * cross
     return float(ratio)
+
+
+def unbalanced_force_ratio(
+    contact_i: np.ndarray,
+    contact_j: np.ndarray,
+    fn: np.ndarray,
+    ft: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    n_particles: int,
+    clump: np.ndarray | None = None,
+) -> float:
+    """Mean magnitude of the net contact force on the bodies that carry contacts, over the mean
+    contact force magnitude: the usual quasi-static equilibrium measure of DEM practice (PFC's
+    mean unbalanced force ratio; below about 1e-2 a state counts as equilibrated).
+
+    A clump is one body (forces between its members cancel); wall contacts act on their
+    particle only. No body forces are included (a gravity-free stage). Returns 0 without contacts.
+    """
+    from .coordination import body_ids
+    from .stress import contact_forces
+
+    ci = np.asarray(contact_i, np.int64).ravel()
+    cj = np.asarray(contact_j, np.int64).ravel()
+    if ci.shape[0] == 0:
+        return 0.0
+    fx, fy = contact_forces(fn, ft, nx, ny)
+    body, n_bodies = body_ids(np.full(n_particles, -1) if clump is None else clump)
+    pp = cj >= 0
+    bi, bj = body[ci], body[np.where(pp, cj, 0)]
+    keep_j = pp & (bi != bj)
+    keep_i = ~pp | keep_j
+    net_x = np.bincount(bi[keep_i], weights=-fx[keep_i], minlength=n_bodies)
+    net_y = np.bincount(bi[keep_i], weights=-fy[keep_i], minlength=n_bodies)
+    net_x += np.bincount(bj[keep_j], weights=fx[keep_j], minlength=n_bodies)
+    net_y += np.bincount(bj[keep_j], weights=fy[keep_j], minlength=n_bodies)
+    touched = np.zeros(n_bodies, bool)
+    touched[bi[keep_i]] = True
+    touched[bj[keep_j]] = True
+    mean_contact = float(np.mean(np.hypot(fx[keep_i], fy[keep_i]))) if keep_i.any() else 0.0
+    if mean_contact == 0.0:
+        return 0.0
+    return float(np.mean(np.hypot(net_x[touched], net_y[touched])) / mean_contact)
