@@ -458,6 +458,13 @@ STAGES: tuple[Stage, ...] = (
           "Build the isotropic dense sample of the config (method.md stage 1, docs/config.md: "
           "sample.*, prep.*, contact.*, seed) and write it with its porosity, coordination "
           "numbers, fabric, stress and provenance to OUT.nc."),
+    Stage("clumps", "gcrflow.sample.clumps:clumps",
+          "coarse aggregates of the gradation as rigid clumps or bonded clusters",
+          "Cut irregular coarse aggregates (sizes above the breaking sieve BS from the "
+          "gradation, random outlines and orientations; method.md stage 2, docs/config.md: "
+          "clumps.*) out of the sample in SAMPLE.nc as rigid clumps or bonded clusters, and "
+          "write the clumped scene with the aggregate table, the achieved gradation, the "
+          "orientation fabric and provenance to OUT.nc.", ("SAMPLE.nc",)),
 )
 
 
@@ -524,6 +531,8 @@ def cmd_stage(args, argv) -> int:
 #: the attributes the closing log line of each stage shows
 STAGE_SUMMARY: dict[str, tuple[str, ...]] = {
     "prepare": ("porosity", "stress_xx", "stress_yy", "coordination_number", "fabric_a"),
+    "clumps": ("clumps", "coarse_fraction", "gradation_error", "orientation_a",
+               "unplaced_aggregates"),
 }
 
 

@@ -22,3 +22,18 @@ contact:
   friction: 0.5          # friction of the tests
   density: 2650.0        # kg/m^3
   local_damping: 0.7
+clumps:
+  bs_ratio: 6.0          # breaking sieve BS / base diameter (the paper: 6)
+  gradation: null        # CSV sieve_mm,passing_percent; null: params/gradation.csv
+  kind: rigid            # rigid | bonded
+  shape:                 # outline: each uniform in [min, max]
+    vertices_min: 5
+    vertices_max: 10
+    elongation_min: 1.2
+    elongation_max: 2.0
+    angularity_min: 0.0  # radial roughness
+    angularity_max: 0.3
+  orientation:
+    distribution: uniform  # uniform | von_mises
+    direction: 0.0       # degree, preferred long-axis direction (von_mises)
+    concentration: 1.0   # von Mises k on the doubled angle
