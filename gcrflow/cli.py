@@ -9,6 +9,7 @@ up) prints one line ``gcrflow: error: ...`` and exits with status 2.
 from __future__ import annotations
 
 import argparse
+import inspect
 import logging
 import math
 import os
@@ -509,9 +510,15 @@ def cmd_stage(args, argv) -> int:
             inputs.append(open_scene_dataset(path))
         except SceneError as exc:
             raise CLIError(str(exc)) from None
+    function = _stage_function(stage)
+    resumable = {}
+    if "checkpoint" in inspect.signature(function).parameters:  # a long stage: resumable
+        from gcrflow.io.checkpoint import checkpoint_path
+
+        resumable["checkpoint"] = checkpoint_path(args.out)
     try:
-        output = _stage_function(stage)(config, *inputs, command=_command_line(argv),
-                                        sources=sources)
+        output = function(config, *inputs, command=_command_line(argv), sources=sources,
+                          **resumable)
     except _engine_errors() as exc:  # stage errors are ValueErrors naming the culprit
         raise CLIError(f"{stage.name}: {exc}") from None
     if not isinstance(output, StageOutput):
@@ -521,6 +528,8 @@ def cmd_stage(args, argv) -> int:
     except OSError as exc:
         what = exc.filename if exc.filename else args.out
         raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
+    if resumable:  # the output is complete: its checkpoint has served
+        resumable["checkpoint"].unlink(missing_ok=True)
     main = output.main
     facts = ", ".join(f"{k} = {main.attrs[k]:.4g}" for k in STAGE_SUMMARY.get(stage.name, ())
                       if k in main.attrs)

@@ -1,5 +1,7 @@
 # gcrflow study configuration (SI units). The study stages add their sections here.
 seed: 0
+checkpoint:
+  interval_s: 300.0      # s between checkpoints of a long stage (0: none); docs/cli.md
 demo:
   particles: 300   # disks in the demo box
   steps: 50000     # time steps

@@ -220,13 +220,7 @@ def test_run_writes_scene_contacts_stress(scene_file, tmp_path, capsys):
     assert _scene_bits(direct.scene) == _scene_bits(back)
 
 
-@pytest.mark.parametrize("integrator", [
-    pytest.param("verlet", marks=pytest.mark.xfail(
-        reason="engine: a velocity-Verlet run restarted from its scene differs (~1e-5 "
-               "relative) from the uninterrupted run; the scene files themselves are exact "
-               "(leapfrog restarts bit-identically)", raises=AssertionError, strict=False)),
-    "leapfrog",
-])
+@pytest.mark.parametrize("integrator", ["verlet", "leapfrog"])
 def test_restart_from_written_scene(scene_file, tmp_path, capsys, integrator):
     """30 + 30 steps through a written scene == 60 steps in one go, bit for bit."""
     engine()

@@ -9,7 +9,7 @@ returns a status (``guards``) instead of raising, so the front can report where 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from . import guards
 from .integrate import (
@@ -60,6 +60,34 @@ def intact_bond_csr(n, bond_ends, broken):
     return start, partner, ids
 
 
+@njit(cache=True, parallel=True, error_model="numpy")
+def sort_rows(row_start, pair_j):
+    """Each particle's partners in increasing order (insertion sort; rows are short).
+
+    The cell scan lists partners in the order of the cells they sat in at the rebuild, so
+    without this the per-particle force sums would depend on when the last rebuild happened,
+    and a run restarted (which rebuilds at its first step) would round differently."""
+    for i in prange(row_start.shape[0] - 1):
+        lo = row_start[i]
+        for k in range(lo + 1, row_start[i + 1]):
+            v = pair_j[k]
+            q = k - 1
+            while q >= lo and pair_j[q] > v:
+                pair_j[q + 1] = pair_j[q]
+                q -= 1
+            pair_j[q + 1] = v
+
+
+@njit(cache=True, error_model="numpy")
+def elapsed(time0, dt, steps):
+    """Simulated time after ``steps`` more steps, accumulated step by step, so that a run
+    split into chunks reaches bit for bit the time of the uninterrupted run."""
+    t = time0
+    for _ in range(steps):
+        t += dt
+    return t
+
+
 @njit(cache=True, error_model="numpy")
 def wrap_periodic(pos, clumps, period, box):
     """Bring free disks and clump centres back into a periodic box (members follow)."""
@@ -105,11 +133,13 @@ def rebuild(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry):
     if bonds is None:
         new_start, new_j = build_pairs(pos, radius, clump, fixed, box, period, skin, cell_size,
                                        None, None)
+        sort_rows(new_start, new_j)
         new_bond = pair_bond
     else:
         b_start, b_partner, b_id = intact_bond_csr(n, bond_ends, bonds[2])
         new_start, new_j = build_pairs(pos, radius, clump, fixed, box, period, skin, cell_size,
                                        b_start, b_partner)
+        sort_rows(new_start, new_j)
         new_bond = bond_of_pairs(new_start, new_j, b_start, b_partner, b_id)
     npair = new_j.shape[0]
     new_tr_start, new_tr_pair = transpose_pairs(n, new_start, new_j)
@@ -228,17 +258,21 @@ def critical_bound(particles, clumps, walls, bonds, nb, wnb, springs, period, ro
 
 
 @njit(cache=True, error_model="numpy")
-def advance(steps, step0, dt, integrator, particles, clumps, walls, bonds, bond_ends, nb, wnb,
-            geometry, physics, springs, rotation, lambda_limit, energy_every, energy_tolerance):
+def advance(steps, step0, dt, integrator, resume, force, torque, particles, clumps, walls, bonds,
+            bond_ends, nb, wnb, geometry, physics, springs, rotation, lambda_limit, energy_every,
+            energy_tolerance):
     """Advance ``steps`` steps. Returns (status, step, particle, value, nb, wnb, rebuilds).
 
+    ``force`` (N, 2) and ``torque`` (N, or None without rotation) hold the net force of the
+    last step when they return (and the clumps' in ``clumps[12]``, ``clumps[13]``). With
+    ``resume`` = 1 they (and the clumps' net forces) already hold the net force of the step
+    before this run, which velocity Verlet's first half-kick then uses instead of a force
+    evaluated at the full-step velocities: a restarted run continues bit for bit.
     ``lambda_limit`` = (2 / dt)^2 with the damping correction: a rebuild whose contacts
     exceed it stops the run (the step became too large for the system).
     """
     pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia, clump, fixed = particles
     box, period, skin, cell_size = geometry
-    force = np.zeros_like(pos)
-    torque = zeros_if(omega, radius.shape[0])
     # runtime booleans: literal True/False arguments would make Numba compile (and cache)
     # literal-specialised copies of the force kernels, which it has been seen to mix up
     setup_pass = integrator < 0
@@ -248,7 +282,7 @@ def advance(steps, step0, dt, integrator, particles, clumps, walls, bonds, bond_
     e_ref = system_energy(particles, clumps, walls, bonds, nb, wnb, springs, period)
     work_in = 0.0
     work_pos = 0.0
-    if integrator == VERLET:
+    if integrator == VERLET and resume == 0:
         compute_forces(particles, clumps, walls, bonds, nb, wnb, force, torque, physics, dt,
                        setup_pass, step0)
     for s in range(steps):

@@ -17,7 +17,7 @@ from . import guards, loop
 from .clump_mass import clumps_mass_properties
 from .guards import SimulationError
 from .neighbors import csr_from_lists, minimum_image
-from .state import Bonds, ContactHistory, Scene
+from .state import Bonds, ContactHistory, RestartState, Scene, state_fingerprint
 from .timestep import critical_step_from_bound
 
 INTEGRATORS = {"verlet": loop.VERLET, "leapfrog": loop.LEAPFROG}
@@ -77,6 +77,8 @@ class _Prepared:
     springs: tuple
     rotation: bool
     features: dict
+    #: the scene's own loop state from the run that produced it, None if absent or stale
+    restart: RestartState | None = None
 
 
 def _f(a, shape=None) -> np.ndarray:
@@ -113,6 +115,9 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
     the baseline against which the specialised loop's savings are measured.
     """
     scene.validate()
+    restart = scene.restart
+    if restart is not None and not restart.valid_for(scene):
+        restart = None
     mat = scene.material
     n = scene.count
     pos = _f(scene.pos, (n, 2))
@@ -150,7 +155,6 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
 
     clumps = None
     if has_clumps:
-        _unwrap_members(pos, clump, period)
         ncl = scene.clump_count
         members = np.flatnonzero(clump >= 0)
         if np.any(fixed[members] != 0):
@@ -158,34 +162,43 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
         counts = np.bincount(clump[members], minlength=ncl)
         if np.any(counts == 0):
             raise ValueError(f"clump {int(np.flatnonzero(counts == 0)[0])} has no member disks")
-        if ncl:
-            cmass, com, cinertia = clumps_mass_properties(
-                pos[:, 0], pos[:, 1], radius, clump, mat.density
-            )
-        else:  # compiled in but idle
-            cmass, com, cinertia = np.zeros(0), np.zeros((0, 2)), np.zeros(0)
-        cmass = _f(cmass)
-        com = _f(com, (ncl, 2))
-        cinertia = _f(cinertia)
         order = members[np.argsort(clump[members], kind="stable")]
         cstart = np.zeros(ncl + 1, np.int64)
         np.cumsum(counts, out=cstart[1:])
-        offsets = np.zeros((n, 2))
-        offsets[members] = pos[members] - com[clump[members]]
-        comega = np.zeros(ncl)
-        np.add.at(comega, clump[members], scene.omega[members])
-        comega /= counts
-        rel = offsets[members]
-        spin_vel = np.stack([-comega[clump[members]] * rel[:, 1],
-                             comega[clump[members]] * rel[:, 0]], 1)
-        cvel = np.zeros((ncl, 2))
-        np.add.at(cvel, clump[members], vel[members] - spin_vel)
-        cvel /= counts[:, None]
+        if restart is not None and ncl:  # continue the clumps' own integrated state exactly
+            cmass, com, cinertia = (_f(restart.clump_mass), _f(restart.clump_com),
+                                    _f(restart.clump_inertia))
+            cvel, comega, cangle = (_f(restart.clump_vel), _f(restart.clump_omega),
+                                    _f(restart.clump_angle))
+            offsets = _f(restart.clump_offset)
+        else:
+            _unwrap_members(pos, clump, period)
+            if ncl:
+                cmass, com, cinertia = clumps_mass_properties(
+                    pos[:, 0], pos[:, 1], radius, clump, mat.density
+                )
+            else:  # compiled in but idle
+                cmass, com, cinertia = np.zeros(0), np.zeros((0, 2)), np.zeros(0)
+            cmass = _f(cmass)
+            com = _f(com, (ncl, 2))
+            cinertia = _f(cinertia)
+            offsets = np.zeros((n, 2))
+            offsets[members] = pos[members] - com[clump[members]]
+            comega = np.zeros(ncl)
+            np.add.at(comega, clump[members], scene.omega[members])
+            comega /= counts
+            rel = offsets[members]
+            spin_vel = np.stack([-comega[clump[members]] * rel[:, 1],
+                                 comega[clump[members]] * rel[:, 0]], 1)
+            cvel = np.zeros((ncl, 2))
+            np.add.at(cvel, clump[members], vel[members] - spin_vel)
+            cvel /= counts[:, None]
+            cangle = np.zeros(ncl)
         inv_mass[members] = 1.0 / cmass[clump[members]]
         inv_inertia[members] = 1.0 / cinertia[clump[members]]
         clumps = (
-            cstart, np.ascontiguousarray(order, np.int64), com, cvel, np.zeros(ncl), comega,
-            cmass, cinertia, 1.0 / cmass, 1.0 / cinertia, offsets, clump, np.zeros((ncl, 2)),
+            cstart, np.ascontiguousarray(order, np.int64), com, cvel, cangle, comega, cmass,
+            cinertia, 1.0 / cmass, 1.0 / cinertia, offsets, clump, np.zeros((ncl, 2)),
             np.zeros(ncl),
         )
         loop.place_members(pos, vel, omega, com, cvel, clumps[4], comega, cstart, clumps[1],
@@ -267,7 +280,7 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
         )
     nb, wnb = loop.rebuild(particles, clumps, walls, bonds, bond_ends, old_nb, old_wnb, geometry)
     return _Prepared(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry, physics,
-                     springs, rotation, features)
+                     springs, rotation, features, restart)
 
 
 def _critical(prep: _Prepared, damping_ratio: float) -> float:
@@ -340,21 +353,62 @@ def run(
         # energy; growth beyond that plus the tolerance is an instability
         ratio = min(dt / dt_c, 0.999) if np.isfinite(dt_c) else 0.0
         energy_allowance = energy_tolerance + 1.0 / (1.0 - ratio * ratio) - 1.0
+        force, torque, resume = _last_forces(prep, integrator)
         status, step, particle, value, nb, wnb, rebuilds = loop.advance(
-            int(steps), int(scene.step), float(dt), INTEGRATORS[integrator], prep.particles,
-            prep.clumps, prep.walls, prep.bonds, prep.bond_ends, prep.nb, prep.wnb,
-            prep.geometry, prep.physics, prep.springs, prep.rotation, lambda_limit,
+            int(steps), int(scene.step), float(dt), INTEGRATORS[integrator], resume, force,
+            torque, prep.particles, prep.clumps, prep.walls, prep.bonds, prep.bond_ends, prep.nb,
+            prep.wnb, prep.geometry, prep.physics, prep.springs, prep.rotation, lambda_limit,
             int(energy_every), float(energy_allowance),
         )
         if status != guards.OK:
             raise SimulationError(status, int(step), int(particle),
                                   _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb))
         prep.nb, prep.wnb = nb, wnb
-        result = _finish(scene, prep, int(steps), float(dt), dt_c, rebuilds)
+        restart = _restart_state(prep, force, torque, integrator)
+        result = _finish(scene, prep, int(steps), float(dt), dt_c, rebuilds, restart)
     finally:
         numba.set_num_threads(previous_threads)
     result.wall_time_s = _time.perf_counter() - started
     return result
+
+
+def _last_forces(prep: _Prepared, integrator: str):
+    """The force and torque arrays of the loop, and whether they (and the clumps' net forces)
+    already hold the last step of the run that produced the scene (velocity Verlet only)."""
+    n = prep.particles[0].shape[0]
+    force = np.zeros((n, 2))
+    torque = None if prep.particles[2] is None else np.zeros(n)
+    r = prep.restart
+    if integrator != "verlet" or r is None or r.force is None:
+        return force, torque, 0
+    force[:] = r.force
+    if torque is not None:
+        torque[:] = r.torque
+    if prep.clumps is not None and r.clump_force is not None:
+        prep.clumps[12][:] = r.clump_force
+        prep.clumps[13][:] = r.clump_torque
+    return force, torque, 1
+
+
+def _restart_state(prep: _Prepared, force, torque, integrator: str) -> RestartState:
+    """The loop state the next run needs to continue this one exactly (fingerprint filled in
+    by :func:`_finish` once the new scene exists). Copied before :func:`_measure` runs."""
+    verlet = integrator == "verlet"
+    n = force.shape[0]
+    state = RestartState(
+        fingerprint="",
+        force=force.copy() if verlet else None,
+        torque=(torque.copy() if torque is not None else np.zeros(n)) if verlet else None,
+    )
+    c = prep.clumps
+    if c is not None and c[2].shape[0]:
+        state.clump_com, state.clump_vel, state.clump_angle, state.clump_omega = (
+            c[2].copy(), c[3].copy(), c[4].copy(), c[5].copy())
+        state.clump_mass, state.clump_inertia, state.clump_offset = (
+            c[6].copy(), c[7].copy(), c[10].copy())
+        if verlet:
+            state.clump_force, state.clump_torque = c[12].copy(), c[13].copy()
+    return state
 
 
 def _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb) -> str:
@@ -378,17 +432,32 @@ def _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb) -> str:
     return "see the step and particle"
 
 
+def _copy(a):
+    return None if a is None else a.copy()
+
+
 def _measure(prep: _Prepared, dt: float, step: int):
-    """Forces of the final state without touching the history (for the contact list)."""
+    """Forces of the final state for the contact list, on copies of everything a force
+    evaluation may change (the Coulomb cap rescales shear history, the rolling cap clips it,
+    an overloaded bond breaks, the clumps' net forces), so the state handed to the next run is
+    exactly the loop's."""
     pos = prep.particles[0]
     force = np.zeros_like(pos)
     torque = None if prep.particles[2] is None else np.zeros(pos.shape[0])
-    loop.compute_forces(prep.particles, prep.clumps, prep.walls, prep.bonds, prep.nb, prep.wnb,
-                        force, torque, prep.physics, dt, False, step)
+    nb = prep.nb[:5] + (_copy(prep.nb[5]), _copy(prep.nb[6])) + prep.nb[7:]
+    wnb = prep.wnb
+    if wnb is not None:
+        wnb = wnb[:2] + (_copy(wnb[2]), _copy(wnb[3])) + wnb[4:]
+    bonds = None if prep.bonds is None else tuple(a.copy() for a in prep.bonds)
+    clumps = prep.clumps
+    if clumps is not None:
+        clumps = clumps[:12] + (clumps[12].copy(), clumps[13].copy())
+    loop.compute_forces(prep.particles, clumps, prep.walls, bonds, nb, wnb, force, torque,
+                        prep.physics, dt, False, step)
 
 
 def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
-            rebuilds: int) -> RunResult:
+            rebuilds: int, restart: RestartState | None = None) -> RunResult:
     _measure(prep, dt, scene.step + steps)
     pos, vel, omega, radius = prep.particles[:4]
     period = prep.geometry[1]
@@ -432,10 +501,18 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
         i=[pi[sel]], j=[pj[sel]], fn=[fn[sel]], ft=[ft[sel]], nx=[n_hat[sel, 0]],
         ny=[n_hat[sel, 1]], cx=[ci[sel, 0]], cy=[ci[sel, 1]],
     )
-    hist_i = [pi[touching & ~bonded]]
-    hist_j = [pj[touching & ~bonded]]
-    shear = nb[5][touching & ~bonded] if nb[5] is not None else np.zeros((hist_i[0].size, 2))
-    rolling = nb[6][touching & ~bonded] if nb[6] is not None else np.zeros(hist_i[0].size)
+    # the history of every pair that carries one (touching at the loop's last force
+    # evaluation), whatever this distance test says at the last bit
+    keep = touching.copy()
+    if nb[5] is not None:
+        keep |= (nb[5] != 0.0).any(axis=1)
+    if nb[6] is not None:
+        keep |= nb[6] != 0.0
+    keep &= ~bonded
+    hist_i = [pi[keep]]
+    hist_j = [pj[keep]]
+    shear = nb[5][keep] if nb[5] is not None else np.zeros((hist_i[0].size, 2))
+    rolling = nb[6][keep] if nb[6] is not None else np.zeros(hist_i[0].size)
     hist_shear = [shear]
     hist_rolling = [rolling]
     wall_force = np.zeros((scene.walls.count, 2))
@@ -458,10 +535,15 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
                            ("nx", nw[:, 0]), ("ny", nw[:, 1]), ("cx", q[:, 0]),
                            ("cy", q[:, 1])):
             parts[key].append(value[touch_w])
-        hist_i.append(wi[touch_w])
-        hist_j.append(-1 - wall_of[touch_w])
-        hist_shear.append(wshear[touch_w] if wshear is not None else np.zeros((touch_w.sum(), 2)))
-        hist_rolling.append(wrolling[touch_w] if wrolling is not None else np.zeros(touch_w.sum()))
+        keep_w = touch_w.copy()
+        if wshear is not None:
+            keep_w |= (wshear != 0.0).any(axis=1)
+        if wrolling is not None:
+            keep_w |= wrolling != 0.0
+        hist_i.append(wi[keep_w])
+        hist_j.append(-1 - wall_of[keep_w])
+        hist_shear.append(wshear[keep_w] if wshear is not None else np.zeros((keep_w.sum(), 2)))
+        hist_rolling.append(wrolling[keep_w] if wrolling is not None else np.zeros(keep_w.sum()))
         wall_force = prep.walls[7].copy()
         new_walls = type(walls)(
             p0=p0.copy(), p1=p1.copy(), vel=prep.walls[2].copy(), servo=walls.servo.copy(),
@@ -490,8 +572,12 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
         omega=omega.copy() if omega is not None else scene.omega.copy(),
         radius=scene.radius.copy(), clump=scene.clump.copy(), fixed=scene.fixed.copy(),
         material=scene.material, box=scene.box, periodic=scene.periodic, walls=new_walls,
-        bonds=bonds, history=history, time=scene.time + steps * dt, step=scene.step + steps,
+        bonds=bonds, history=history, time=loop.elapsed(float(scene.time), dt, steps),
+        step=scene.step + steps,
     )
+    if restart is not None:
+        restart.fingerprint = state_fingerprint(new)
+        new.restart = restart
     stress = stress_sum / scene.area
     return RunResult(scene=new, contacts=contacts, stress=stress, wall_force=wall_force, dt=dt,
                      dt_critical=dt_c, steps=steps, rebuilds=int(rebuilds), wall_time_s=0.0,

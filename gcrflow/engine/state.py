@@ -8,6 +8,7 @@ pass around. Disks have unit thickness: mass = density * pi * r^2, inertia = m r
 from __future__ import annotations
 
 import copy
+import hashlib
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -168,6 +169,87 @@ class ContactHistory:
 
 
 @dataclass
+class RestartState:
+    """What a run leaves besides the scene so that the next run continues it exactly.
+
+    ``run(scene, a)`` then ``run(result.scene, b)`` is bit-identical to ``run(scene, a + b)``
+    (same thread count) only if the second run starts from the first one's own loop state:
+    velocity Verlet's first half-kick needs the *last step's* net force and torque (computed
+    with the half-step velocities, after gravity and local damping; recomputing them at the
+    full-step velocities changes every dashpot and damping term), and rigid clumps need their
+    integrated centre, velocity, angle, mass properties and body-frame member offsets
+    (recomputing them from the member disks rounds differently). ``fingerprint`` is
+    :func:`state_fingerprint` of the scene this belongs to: if anything in the scene changed
+    since (radii grown, friction lowered, velocities zeroed), the state is stale and ignored.
+    """
+
+    fingerprint: str
+    #: net force (N, 2) and torque (N,) of the last velocity-Verlet step, None after leapfrog
+    force: np.ndarray | None = None
+    torque: np.ndarray | None = None
+    #: clump state, all None without clumps: centre of mass (M, 2), velocity (M, 2), angular
+    #: velocity, rotation angle since the offsets were taken, mass, inertia (M,), body-frame
+    #: member offsets (N, 2; zero for free disks), net force (M, 2) and torque (M,)
+    clump_com: np.ndarray | None = None
+    clump_vel: np.ndarray | None = None
+    clump_omega: np.ndarray | None = None
+    clump_angle: np.ndarray | None = None
+    clump_mass: np.ndarray | None = None
+    clump_inertia: np.ndarray | None = None
+    clump_offset: np.ndarray | None = None
+    clump_force: np.ndarray | None = None
+    clump_torque: np.ndarray | None = None
+
+    def valid_for(self, scene: Scene) -> bool:
+        """Whether this state belongs to ``scene`` as it is now (nothing changed since)."""
+        n, m = scene.count, scene.clump_count
+        shapes = {"force": (n, 2), "torque": (n,), "clump_com": (m, 2), "clump_vel": (m, 2),
+                  "clump_omega": (m,), "clump_angle": (m,), "clump_mass": (m,),
+                  "clump_inertia": (m,), "clump_offset": (n, 2), "clump_force": (m, 2),
+                  "clump_torque": (m,)}
+        for name, shape in shapes.items():
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != shape:
+                return False
+        if (self.force is None) != (self.torque is None):
+            return False
+        clump_state = [getattr(self, k) for k in shapes if k.startswith("clump_")
+                       and k not in ("clump_force", "clump_torque")]
+        if m and any(v is None for v in clump_state):
+            return False
+        if m and self.force is not None and (self.clump_force is None
+                                             or self.clump_torque is None):
+            return False
+        return self.fingerprint == state_fingerprint(scene)
+
+
+def state_fingerprint(scene: Scene) -> str:
+    """Hash of everything in ``scene`` that the dynamics depend on (every array's bits, the
+    material, box, periodicity; not ``time``, ``step`` or ``restart``)."""
+    h = hashlib.blake2b(digest_size=16)
+
+    def add(a, dtype) -> None:
+        a = np.ascontiguousarray(a, dtype=dtype)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+
+    f8, i4, i1, i8 = np.float64, np.int32, np.int8, np.int64
+    for a, dt in ((scene.pos, f8), (scene.vel, f8), (scene.omega, f8), (scene.radius, f8),
+                  (scene.clump, i4), (scene.fixed, i1)):
+        add(a, dt)
+    add([getattr(scene.material, f.name) for f in fields(scene.material)], f8)
+    add(list(scene.box), f8)
+    add(list(scene.periodic), i1)
+    w, b, c = scene.walls, scene.bonds, scene.history
+    for a, dt in ((w.p0, f8), (w.p1, f8), (w.vel, f8), (w.servo, i1), (w.servo_force, f8),
+                  (w.servo_gain, f8), (w.servo_vmax, f8), (b.i, i4), (b.j, i4), (b.rest, f8),
+                  (b.shear, f8), (b.broken, i1), (b.break_step, i8), (b.break_x, f8),
+                  (b.break_y, f8), (c.i, i4), (c.j, i4), (c.shear, f8), (c.rolling, f8)):
+        add(a, dt)
+    return h.hexdigest()
+
+
+@dataclass
 class Scene:
     """Everything the engine needs to advance a 2D DEM system."""
 
@@ -185,6 +267,8 @@ class Scene:
     history: ContactHistory = field(default_factory=ContactHistory.empty)
     time: float = 0.0
     step: int = 0
+    #: the loop state of the run that produced this scene (see :class:`RestartState`)
+    restart: RestartState | None = None
 
     @classmethod
     def from_arrays(

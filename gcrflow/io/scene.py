@@ -24,7 +24,14 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from gcrflow.engine.state import Bonds, ContactHistory, Material, Scene, Walls
+from gcrflow.engine.state import (
+    Bonds,
+    ContactHistory,
+    Material,
+    RestartState,
+    Scene,
+    Walls,
+)
 from gcrflow.io.atomic import atomic_path
 
 __all__ = [
@@ -105,6 +112,35 @@ CONTACT_VARS = {
     "cx": (F8, "m", "contact point x"),
     "cy": (F8, "m", "contact point y"),
 }
+#: the engine's loop state for an exact restart (engine ``RestartState``): written only while it
+#: belongs to the scene (its fingerprint matches), ignored when it does not
+RESTART_PARTICLE_VARS = {
+    "restart_force_x": (F8, "N", "net force of the last velocity-Verlet step, x (restart)"),
+    "restart_force_y": (F8, "N", "net force of the last velocity-Verlet step, y (restart)"),
+    "restart_torque": (F8, "N m", "net torque of the last velocity-Verlet step (restart)"),
+    "restart_clump_offset_x": (F8, "m", "member offset from its clump centre in the clump's "
+                               "body frame, x (restart)"),
+    "restart_clump_offset_y": (F8, "m", "member offset from its clump centre in the clump's "
+                               "body frame, y (restart)"),
+}
+RESTART_CLUMP_VARS = {
+    "restart_clump_x": (F8, "m", "clump centre of mass x (restart)"),
+    "restart_clump_y": (F8, "m", "clump centre of mass y (restart)"),
+    "restart_clump_vx": (F8, "m s-1", "clump velocity x (restart)"),
+    "restart_clump_vy": (F8, "m s-1", "clump velocity y (restart)"),
+    "restart_clump_omega": (F8, "rad s-1", "clump angular velocity (restart)"),
+    "restart_clump_angle": (F8, "rad", "clump rotation since its body frame was taken "
+                            "(restart)"),
+    "restart_clump_mass": (F8, "kg m-1", "clump mass per unit thickness (restart)"),
+    "restart_clump_inertia": (F8, "kg m", "clump moment of inertia per unit thickness "
+                              "(restart)"),
+    "restart_clump_fx": (F8, "N", "clump net force of the last velocity-Verlet step, x "
+                         "(restart)"),
+    "restart_clump_fy": (F8, "N", "clump net force of the last velocity-Verlet step, y "
+                         "(restart)"),
+    "restart_clump_torque": (F8, "N m", "clump net torque of the last velocity-Verlet step "
+                             "(restart)"),
+}
 FLAGS = {
     "fixed": ([0, 1], "free fixed"),
     "wall_servo": ([0, 1], "velocity_driven servo_driven"),
@@ -116,6 +152,7 @@ VARIABLES: dict[str, tuple[str, np.dtype, str, str]] = {}
 for _dim, _table in (
     ("particle", PARTICLE_VARS), ("wall", WALL_VARS), ("wall", WALL_RESULT_VARS),
     ("bond", BOND_VARS), ("history", HISTORY_VARS), ("contact", CONTACT_VARS),
+    ("particle", RESTART_PARTICLE_VARS), ("restart_clump", RESTART_CLUMP_VARS),
 ):
     for _name, (_dtype, _units, _long) in _table.items():
         VARIABLES[_name] = (_dim, _dtype, _units, _long)
@@ -209,6 +246,8 @@ def scene_to_dataset(scene: Scene, result=None) -> xr.Dataset:
         ):
             v[name] = _var(name, values)
 
+    _restart_variables(scene, v)
+
     xmin, xmax, ymin, ymax = (float(c) for c in scene.box)
     attrs: dict[str, Any] = {
         "xmin": xmin, "xmax": xmax, "ymin": ymin, "ymax": ymax,
@@ -219,6 +258,8 @@ def scene_to_dataset(scene: Scene, result=None) -> xr.Dataset:
         attrs[name] = float(getattr(scene.material, name))
     attrs["time"] = float(scene.time)
     attrs["step"] = np.int64(scene.step)
+    if "restart_clump_x" in v or "restart_force_x" in v:
+        attrs["restart_fingerprint"] = scene.restart.fingerprint
 
     if result is not None:
         c = result.contacts
@@ -240,6 +281,64 @@ def scene_to_dataset(scene: Scene, result=None) -> xr.Dataset:
         attrs["neighbor_rebuilds"] = np.int64(getattr(result, "rebuilds", 0))
 
     return xr.Dataset(v, attrs=attrs)
+
+
+def _restart_variables(scene: Scene, v: dict) -> None:
+    """Add the scene's restart state to ``v`` if it still belongs to the scene."""
+    r = scene.restart
+    if r is None or not r.valid_for(scene):
+        return
+    if r.force is not None:
+        v["restart_force_x"] = _var("restart_force_x", r.force[:, 0])
+        v["restart_force_y"] = _var("restart_force_y", r.force[:, 1])
+        v["restart_torque"] = _var("restart_torque", r.torque)
+    if r.clump_com is None or not r.clump_com.shape[0]:
+        return
+    for name, values in (
+        ("restart_clump_offset_x", r.clump_offset[:, 0]),
+        ("restart_clump_offset_y", r.clump_offset[:, 1]),
+        ("restart_clump_x", r.clump_com[:, 0]), ("restart_clump_y", r.clump_com[:, 1]),
+        ("restart_clump_vx", r.clump_vel[:, 0]), ("restart_clump_vy", r.clump_vel[:, 1]),
+        ("restart_clump_omega", r.clump_omega), ("restart_clump_angle", r.clump_angle),
+        ("restart_clump_mass", r.clump_mass), ("restart_clump_inertia", r.clump_inertia),
+    ):
+        v[name] = _var(name, values)
+    if r.clump_force is not None:
+        v["restart_clump_fx"] = _var("restart_clump_fx", r.clump_force[:, 0])
+        v["restart_clump_fy"] = _var("restart_clump_fy", r.clump_force[:, 1])
+        v["restart_clump_torque"] = _var("restart_clump_torque", r.clump_torque)
+
+
+def _read_restart(ck: _Checker, scene: Scene) -> RestartState | None:
+    """The restart state of the file if it has one that belongs to ``scene``, else None."""
+    fingerprint = ck.ds.attrs.get("restart_fingerprint")
+    if not isinstance(fingerprint, str):
+        return None
+    p = ck.group(RESTART_PARTICLE_VARS, "particle", ())
+    c = ck.group(RESTART_CLUMP_VARS, "restart_clump", ())
+    if p is None and c is None:
+        return None
+    p, c = p or {}, c or {}
+    ck.finite(p, list(p), "particle")
+    ck.finite(c, list(c), "clump")
+
+    def pair(table, x, y):
+        if x in table and y in table:
+            return np.ascontiguousarray(np.stack([table[x], table[y]], axis=1))
+        return None
+
+    r = RestartState(
+        fingerprint=fingerprint,
+        force=pair(p, "restart_force_x", "restart_force_y"), torque=p.get("restart_torque"),
+        clump_com=pair(c, "restart_clump_x", "restart_clump_y"),
+        clump_vel=pair(c, "restart_clump_vx", "restart_clump_vy"),
+        clump_omega=c.get("restart_clump_omega"), clump_angle=c.get("restart_clump_angle"),
+        clump_mass=c.get("restart_clump_mass"), clump_inertia=c.get("restart_clump_inertia"),
+        clump_offset=pair(p, "restart_clump_offset_x", "restart_clump_offset_y"),
+        clump_force=pair(c, "restart_clump_fx", "restart_clump_fy"),
+        clump_torque=c.get("restart_clump_torque"),
+    )
+    return r if r.valid_for(scene) else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -520,6 +619,7 @@ def dataset_to_scene(ds: xr.Dataset, source: str | os.PathLike | None = None) ->
         scene.validate()
     except ValueError as exc:  # anything the checks above did not already name
         raise SceneError(f"{src}: {exc}") from None
+    scene.restart = _read_restart(ck, scene)
     return scene
 
 

@@ -1,0 +1,224 @@
+"""Checkpoint and resume of long stages (preparation, biaxial, CBR).
+
+A long stage keeps its progress in three things: the engine scene (with the engine's restart
+state, so the next engine run continues bit for bit), the stage's own loop state (one
+dataclass: phase, counters, controller values, RNG state) and the time series recorded so
+far. :class:`Checkpoint` writes the three to ``OUT.checkpoint.nc`` beside the stage's
+``--out`` every ``checkpoint.interval_s`` seconds of wall time, atomically (a killed write
+leaves the previous checkpoint), and a stage started again with the same config and inputs
+resumes from it and ends with the same result as an uninterrupted run (bit-identical with the
+same thread count). A checkpoint written for another config, other input files or another
+engine is refused with a message naming what differs (:class:`CheckpointError`, exit status
+2): delete it to start over. The checkpoint is removed once the stage's output is written.
+
+Use in a stage (``gcrflow/sample/prepare.py`` is the example)::
+
+    ckpt = Checkpoint.for_stage("prepare", config, sources, path=checkpoint)
+    saved = ckpt.load()                  # None: start from scratch
+    if saved is not None:
+        scene, loop, series = saved.scene, Loop(**saved.state), saved.series
+    for ...:
+        ...                              # one cycle: engine run + stage logic
+        ckpt.maybe_save(scene, loop, series)   # every interval_s of wall time
+    return output                        # the CLI removes the checkpoint after writing
+
+The file is itself a scene file (``shared/docs/scene-format.md``: ``gcrflow run`` and
+``xarray`` open it) with the global attributes ``checkpoint_stage``,
+``checkpoint_identity`` (JSON: stage, config hash, input sha256, engine hash),
+``checkpoint_state`` and ``checkpoint_series`` (JSON, floats written exactly) and
+``checkpoint_wall_time_s`` (wall time spent before the checkpoint, s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gcrflow.engine.state import Scene
+
+__all__ = ["Checkpoint", "CheckpointError", "Saved", "checkpoint_path", "CHECKPOINT_SUFFIX"]
+
+log = logging.getLogger("gcrflow")
+
+#: ``OUT.nc`` -> ``OUT.checkpoint.nc``
+CHECKPOINT_SUFFIX = ".checkpoint.nc"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed (other config, inputs or engine; unreadable)."""
+
+
+def checkpoint_path(out: str | os.PathLike) -> Path:
+    """Where the checkpoint of the stage output ``out`` goes: ``OUT.checkpoint.nc``."""
+    out = Path(out)
+    stem = out.name[:-len(out.suffix)] if out.suffix else out.name
+    return out.with_name(stem + CHECKPOINT_SUFFIX)
+
+
+@dataclass
+class Saved:
+    """What :meth:`Checkpoint.load` returns: the scene (restart state included), the stage's
+    loop state (a dict of the dataclass's fields), the series so far, the wall time spent."""
+
+    scene: Scene
+    state: dict[str, Any]
+    series: dict[str, list]
+    wall_time_s: float
+
+
+def _jsonable(value: Any) -> Any:
+    if hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
+        return value.item()  # numpy scalars
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, tuple | set):
+        return list(value)
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def _dumps(value: Any) -> str:
+    # Python writes floats with repr (shortest exact round trip) and NaN/Infinity as such
+    return json.dumps(value, default=_jsonable, sort_keys=True, allow_nan=True)
+
+
+def stage_identity(stage: str, config: Mapping, sources: Sequence[str | os.PathLike]) -> dict:
+    """What a checkpoint must match to be resumed: the stage, the config hash (without the
+    ``checkpoint`` section, which does not change results), the sha256 of every input file
+    and the engine's source hash."""
+    from gcrflow.io.provenance import config_hash, engine_hash, file_sha256
+
+    relevant = {k: v for k, v in config.items() if k != "checkpoint"}
+    return {
+        "stage": stage,
+        "config_hash": config_hash(relevant),
+        "inputs": [file_sha256(p) for p in sources],
+        "engine_hash": engine_hash(),
+    }
+
+
+@dataclass
+class Checkpoint:
+    """Checkpoints of one stage run. ``path`` None (no ``--out``, a call from Python) or
+    ``interval_s`` <= 0 disables saving; :meth:`load` then finds nothing."""
+
+    path: Path | None
+    identity: dict
+    interval_s: float = 300.0
+    _last: float = dataclasses.field(default_factory=time.monotonic)
+    _started: float = dataclasses.field(default_factory=time.perf_counter)
+    _before: float = 0.0  # wall time spent before the resumed checkpoint
+    saves: int = 0
+
+    @classmethod
+    def for_stage(cls, stage: str, config: Mapping, sources: Sequence[str | os.PathLike] = (),
+                  path: str | os.PathLike | None = None) -> Checkpoint:
+        """The checkpoint of ``stage`` run with ``config`` (its ``checkpoint.interval_s``) on
+        the input files ``sources``, kept at ``path`` (None: no checkpoints)."""
+        interval = float(config.get("checkpoint", {}).get("interval_s", 300.0))
+        return cls(None if path is None else Path(path), stage_identity(stage, config, sources),
+                   interval)
+
+    @property
+    def enabled(self) -> bool:
+        return self.path is not None and self.interval_s > 0
+
+    @property
+    def wall_time_s(self) -> float:
+        """Wall time of the stage so far, the runs before a resume included (s)."""
+        return self._before + time.perf_counter() - self._started
+
+    def load(self) -> Saved | None:
+        """The saved progress if a checkpoint exists, else None. Raises
+        :class:`CheckpointError` naming the file and what differs when it belongs to another
+        config, other inputs or another engine, or cannot be read."""
+        if self.path is None or not self.path.exists():
+            return None
+        from gcrflow.io.scene import SceneError, dataset_to_scene, open_scene_dataset
+
+        hint = "delete it to start the stage over"
+        try:
+            ds = open_scene_dataset(self.path)
+        except SceneError as exc:
+            raise CheckpointError(f"checkpoint {exc}; {hint}") from None
+        try:
+            saved_identity = json.loads(ds.attrs["checkpoint_identity"])
+            state = json.loads(ds.attrs["checkpoint_state"])
+            series = json.loads(ds.attrs["checkpoint_series"])
+            before = float(ds.attrs.get("checkpoint_wall_time_s", 0.0))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{self.path}: not a gcrflow checkpoint (attribute {exc}); "
+                                  f"{hint}") from None
+        for key, what in (("stage", "stage"), ("config_hash", "config"),
+                          ("inputs", "input files"), ("engine_hash", "engine source")):
+            mine, theirs = self.identity.get(key), saved_identity.get(key)
+            if mine != theirs:
+                raise CheckpointError(
+                    f"{self.path}: checkpoint of another {what} ({key} {_short(theirs)}, this "
+                    f"run {_short(mine)}); {hint} or run with the same {what}")
+        try:
+            scene = dataset_to_scene(ds, source=self.path)
+        except SceneError as exc:
+            raise CheckpointError(f"checkpoint {exc}; {hint}") from None
+        if not isinstance(state, dict) or not isinstance(series, dict):
+            raise CheckpointError(f"{self.path}: checkpoint state is not a mapping; {hint}")
+        self._before = before if math.isfinite(before) else 0.0
+        log.info("resuming from checkpoint %s (step %d, %.3g s of wall time before)",
+                 self.path, scene.step, self._before)
+        return Saved(scene, state, series, self._before)
+
+    def due(self) -> bool:
+        """Whether ``interval_s`` of wall time passed since the last save (or the start)."""
+        return self.enabled and time.monotonic() - self._last >= self.interval_s
+
+    def save(self, scene: Scene, state: Any, series: Mapping[str, Sequence]) -> None:
+        """Write the checkpoint now, atomically: ``state`` a dataclass (or a mapping) of
+        JSON-able values, ``series`` name -> list of values recorded so far."""
+        if not self.enabled:
+            return
+        from gcrflow.io.scene import scene_to_dataset, write_dataset
+
+        if dataclasses.is_dataclass(state):
+            state = dataclasses.asdict(state)
+        ds = scene_to_dataset(scene)
+        ds.attrs.update({
+            "checkpoint_stage": self.identity["stage"],
+            "checkpoint_identity": _dumps(self.identity),
+            "checkpoint_state": _dumps(dict(state)),
+            "checkpoint_series": _dumps({k: list(v) for k, v in series.items()}),
+            "checkpoint_wall_time_s": float(self.wall_time_s),
+            "checkpoint_created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        })
+        write_dataset(ds, self.path)
+        self._last = time.monotonic()
+        self.saves += 1
+        log.info("checkpoint %s written (step %d)", self.path, scene.step)
+
+    def maybe_save(self, scene: Scene, state: Any, series: Mapping[str, Sequence]) -> bool:
+        """:meth:`save` if it is :meth:`due`; returns whether it saved."""
+        if not self.due():
+            return False
+        self.save(scene, state, series)
+        return True
+
+    def remove(self) -> None:
+        """Delete the checkpoint (the stage's output is written)."""
+        if self.path is not None:
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
+
+
+def _short(value: Any) -> str:
+    text = value if isinstance(value, str) else _dumps(value)
+    return text if len(text) <= 30 else text[:27] + "..."

@@ -1,0 +1,87 @@
+"""Exact restarts: a run split into chunks, in memory or through a written scene file, is
+bit-identical to the uninterrupted run (same thread count), for both integrators, with
+disks, clumps, servo walls, bonds, friction, rolling, dashpot and local damping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcrflow.engine import run
+from gcrflow.io.scene import read_scene, write_scene
+
+from .scenes import differences, pile, result_bits, scene_bits
+
+A, B = 300, 400  # steps of the two chunks
+#: a thin neighbour skin, so that both chunks rebuild their lists several times
+SKIN = 0.05 * 2e-3
+
+
+@pytest.fixture(scope="module", params=["disks", "clumps_bonds"])
+def scene(request):
+    if request.param == "disks":
+        return pile(seed=1)
+    return pile(seed=2, clumps=True, bonds=True)
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "leapfrog"])
+def test_chunked_run_is_bit_identical(scene, integrator):
+    whole = run(scene, A + B, integrator=integrator, skin=SKIN)
+    first = run(scene, A, integrator=integrator, skin=SKIN)
+    second = run(first.scene, B, dt=first.dt, integrator=integrator, skin=SKIN)
+    assert first.rebuilds > 0 and second.rebuilds > 0
+    assert first.scene.history.i.size > 0
+    assert differences(result_bits(second), result_bits(whole)) == []
+    if scene.bonds.count:  # the run did break bonds, on both sides of the restart
+        assert 0 < np.count_nonzero(whole.scene.bonds.broken)
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "leapfrog"])
+def test_restart_through_a_written_scene(scene, integrator, tmp_path):
+    whole = run(scene, A + B, integrator=integrator, skin=SKIN)
+    first = run(scene, A, integrator=integrator, skin=SKIN)
+    path = tmp_path / "a.nc"
+    write_scene(first.scene, path, first)
+    back = read_scene(path)
+    if integrator == "verlet" or scene.clump_count:  # the file carries the loop state
+        assert back.restart is not None
+    assert differences(scene_bits(back), scene_bits(first.scene)) == []
+    second = run(back, B, dt=first.dt, integrator=integrator, skin=SKIN)
+    assert differences(result_bits(second), result_bits(whole)) == []
+
+
+def test_two_threads_chunked(scene):
+    """The same with the parallel kernels on 2 threads (bit-identical to 1 thread too)."""
+    whole = run(scene, A + B, threads=2, skin=SKIN)
+    second = run(run(scene, A, threads=2, skin=SKIN).scene, B, dt=whole.dt, threads=2,
+                 skin=SKIN)
+    assert differences(result_bits(second), result_bits(whole)) == []
+    one = run(scene, A + B, threads=1, skin=SKIN)
+    assert differences(result_bits(whole), result_bits(one)) == []
+
+
+def test_changed_scene_recomputes_its_forces(scene):
+    """A scene changed after the run (radii grown, as the preparation does) must not reuse
+    the stale forces: the restart state is dropped, and the next run starts as from a fresh
+    scene (the same result as a copy without restart state)."""
+    first = run(scene, A)
+    grown = first.scene.copy()
+    grown.radius = grown.radius * 1.001
+    fresh = grown.copy()
+    fresh.restart = None
+    assert differences(result_bits(run(grown, 50)), result_bits(run(fresh, 50))) == []
+    # and the restart state of an unchanged scene is used: dropping it changes the result
+    # (the stale-free path above is not simply always taken)
+    kept = run(first.scene, 50, dt=first.dt)
+    dropped_scene = first.scene.copy()
+    dropped_scene.restart = None
+    dropped = run(dropped_scene, 50, dt=first.dt)
+    assert differences(result_bits(kept), result_bits(dropped)) != []
+
+
+def test_neighbour_skin_does_not_change_the_result(scene):
+    """Partners are summed in index order, so when the lists are rebuilt does not matter."""
+    a = run(scene, A + B, skin=SKIN)
+    b = run(scene, A + B, skin=0.6 * 2e-3)
+    assert a.rebuilds > b.rebuilds
+    assert differences(result_bits(a), result_bits(b)) == []
