@@ -466,6 +466,19 @@ STAGES: tuple[Stage, ...] = (
           "clumps.*) out of the sample in SAMPLE.nc as rigid clumps or bonded clusters, and "
           "write the clumped scene with the aggregate table, the achieved gradation, the "
           "orientation fabric and provenance to OUT.nc.", ("SAMPLE.nc",)),
+    Stage("biaxial", "gcrflow.lab.biaxial:biaxial",
+          "biaxial shear test of a prepared sample (servo-controlled confinement)",
+          "Consolidate the prepared sample in SAMPLE.nc to biaxial.confining, shear it between "
+          "rigid platens at a quasi-static strain rate with servo-controlled lateral walls "
+          "(method.md stage 3, docs/config.md: biaxial.*, contact.*), write the series "
+          "(deviator, volumetric strain, friction angle, inertial number, fabric) to OUT.nc "
+          "and the saved states to OUT_state_NAME.nc.", ("SAMPLE.nc",)),
+    Stage("cbr", "gcrflow.lab.cbr:cbr",
+          "California bearing ratio test of a sample prepared in the CBR mould",
+          "Push a rigid piston at constant speed into the sample in SAMPLE.nc (prepared with "
+          "sample.geometry=cbr) under a surcharge (method.md stage 4, ASTM D1883, "
+          "docs/config.md: cbr.*, contact.*), write the pressure-penetration series and CBR "
+          "to OUT.nc and the saved states to OUT_state_NAME.nc.", ("SAMPLE.nc",)),
 )
 
 
@@ -542,6 +555,9 @@ STAGE_SUMMARY: dict[str, tuple[str, ...]] = {
     "prepare": ("porosity", "stress_xx", "stress_yy", "coordination_number", "fabric_a"),
     "clumps": ("clumps", "coarse_fraction", "gradation_error", "orientation_a",
                "unplaced_aggregates"),
+    "biaxial": ("peak_deviator_stress", "peak_friction_angle", "residual_friction_angle",
+                "peak_axial_strain", "servo_max_error"),
+    "cbr": ("cbr", "cbr_2_54", "cbr_5_08", "origin_correction", "piston_speed"),
 }
 
 

@@ -39,3 +39,15 @@ clumps:
     distribution: uniform  # uniform | von_mises
     direction: 0.0       # degree, preferred long-axis direction (von_mises)
     concentration: 1.0   # von Mises k on the doubled angle
+biaxial:
+  confining: 100000.0    # Pa (the study: 100, 200 and 300 kPa)
+  strain_rate: null      # 1/s; null: from the target inertial number
+  inertial_number: 0.00025  # quasi-static target (1e-3 is not, see docs/cli.md)
+  max_strain: 0.10       # axial strain at the end
+  save_states: [start, peak, end]
+cbr:
+  piston_width: 0.0496   # m (ASTM 3 in^2 piston)
+  speed: null            # m/s; null: from the target inertial number
+  max_penetration: 0.0127  # m
+  surcharge: 2730.0      # Pa, the ASTM 4.54 kg surcharge
+  save_states: [0.00254, 0.00508, end]

@@ -1,0 +1,318 @@
+"""What the virtual laboratory tests share (``shared/docs/method.md`` stages 3 and 4): the
+prepared sample as input, the quasi-static loading rate from a target inertial number, PFC's
+servo gain, the chunked loading loop with its series recorder and saved states.
+
+The loop is data plus one function: :class:`LoadingState` holds everything that changes while
+a test runs (the scene, the last engine result, the phase, the recorded series, the saved
+states), and :func:`loading_chunk` is the loop body (set the walls, run the engine one chunk,
+record a row, decide what comes next). A test (:class:`LoadingTest` subclass) supplies the
+three test-specific parts. Checkpointing or a progress reporter only need the state and the
+body.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import xarray as xr
+
+from gcrflow.engine import Material, RunResult, Scene, critical_time_step, run
+
+__all__ = [
+    "LabError",
+    "LoadingState",
+    "LoadingTest",
+    "inertial_number",
+    "loading_chunk",
+    "meso_row",
+    "prepared_scene",
+    "quasi_static_rate",
+    "run_loading",
+    "series_dataset",
+    "servo_gain",
+    "servo_integrate",
+    "servo_wall",
+    "state_dataset",
+    "test_material",
+    "wall_normal_forces",
+]
+
+log = logging.getLogger("gcrflow")
+
+
+class LabError(ValueError):
+    """Bad input of a laboratory test (the message names the file, key or value) or a test
+    that cannot reach its target (consolidation not converging, chunk budget exhausted)."""
+
+
+# --------------------------------------------------------------------------------------------
+# input: the prepared sample
+# --------------------------------------------------------------------------------------------
+
+
+def prepared_scene(ds: xr.Dataset, source: str, geometry: str) -> Scene:
+    """The engine scene of a sample written by ``gcrflow prepare`` (or ``gcrflow clumps``)
+    for ``geometry``; :class:`LabError` names the file and what is missing otherwise.
+
+    A prepared sample carries the attributes of ``datasets.md`` (``porosity``, ...,
+    ``geometry``) and its first 4 walls bound an axis-aligned box: bottom, right, top, left.
+    """
+    from gcrflow.io.scene import dataset_to_scene
+    from gcrflow.sample.prepare import PREPARE_KEYS
+
+    for key in (*PREPARE_KEYS, "geometry"):
+        if key not in ds.attrs:
+            raise LabError(f"{source}: attribute {key!r}: missing: not a prepared sample "
+                           "(write one with 'gcrflow prepare')")
+    if str(ds.attrs["geometry"]) != geometry:
+        raise LabError(f"{source}: attribute 'geometry' = {ds.attrs['geometry']!r}: this test "
+                       f"needs a sample prepared with sample.geometry={geometry}")
+    scene = dataset_to_scene(ds, source=source)
+    w = scene.walls
+    if w.count < 4:
+        raise LabError(f"{source}: variable 'wall_x0': {w.count} walls, a prepared sample has "
+                       "the 4 walls of its box")
+    (x0, y0), (x1, y1) = w.p0[:4].T, w.p1[:4].T
+    box = (y0[0] == y1[0] and x0[1] == x1[1] and y0[2] == y1[2] and x0[3] == x1[3]
+           and y0[0] < y0[2] and x0[3] < x0[1])
+    if not box:
+        raise LabError(f"{source}: variable 'wall_x0': the first 4 walls are not the bottom, "
+                       "right, top and left sides of a box: not a prepared sample")
+    return scene
+
+
+def specimen_box(scene: Scene) -> tuple[float, float, float, float]:
+    """(left, right, bottom, top) of the specimen from its 4 box walls."""
+    w = scene.walls
+    return float(w.p0[3, 0]), float(w.p0[1, 0]), float(w.p0[0, 1]), float(w.p0[2, 1])
+
+
+def test_material(config: dict, wall_friction: float | None = None) -> Material:
+    """The contact law of the tests (``contact.*``), local damping included; the sample's
+    preparation friction is replaced by the test friction."""
+    c = config["contact"]
+    return Material(
+        kn=float(c["kn"]), ks=float(c["ks"]), friction=float(c["friction"]),
+        density=float(c["density"]),
+        wall_friction=float(c["wall_friction"] if wall_friction is None else wall_friction),
+        rolling_friction=float(c["rolling_friction"]), damping_ratio=float(c["damping_ratio"]),
+        local_damping=float(c["local_damping"]),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# quasi-static rate, servo
+# --------------------------------------------------------------------------------------------
+
+
+def quasi_static_rate(inertial: float, diameter: float, density: float,
+                      pressure: float) -> float:
+    """Strain (shear) rate (1/s) giving the inertial number ``inertial`` =
+    rate d sqrt(rho / p) (GDR MiDi 2004; method.md stage 3)."""
+    return inertial / diameter * math.sqrt(pressure / density)
+
+
+def inertial_number(rate: float, diameter: float, density: float, pressure: float) -> float:
+    """I = |rate| d sqrt(rho / p); NaN without a positive pressure."""
+    if not pressure > 0:
+        return float("nan")
+    return abs(rate) * diameter * math.sqrt(density / pressure)
+
+
+def wall_normal_forces(result: RunResult) -> np.ndarray:
+    """Compressive normal force of the particles on each wall (N/m), along its normal."""
+    from gcrflow.sample.prepare import wall_stresses
+
+    w = result.scene.walls
+    return wall_stresses(result) * np.hypot(*(w.p1 - w.p0).T)
+
+
+def servo_gain(result: RunResult | None, wall: int, kn: float, dt: float,
+               alpha: float) -> float:
+    """PFC's servo gain G = alpha / (k_w dt) (m/s per N/m of force error), with ``k_w`` the
+    summed normal stiffness of the wall's current contacts (one contact when it has none):
+    the wall then closes ``alpha`` of its force error per step."""
+    n = 0
+    if result is not None:
+        c = result.contacts
+        n = int(np.count_nonzero((c.j == -1 - wall) & (c.fn > 0)))
+    return alpha / (kn * max(n, 1) * dt)
+
+
+def servo_wall(state: LoadingState, wall: int, target: float, *, dt: float, alpha: float,
+               vmax: float) -> None:
+    """Drive ``wall`` by the engine's servo towards the compressive force ``target`` (N/m)
+    during the next chunk, plus the integral correction :func:`servo_integrate` keeps."""
+    walls = state.scene.walls
+    walls.servo[wall] = 1
+    walls.servo_force[wall] = target + state.marks.get(f"servo_bias_{wall}", 0.0)
+    walls.servo_gain[wall] = servo_gain(state.result, wall, state.scene.material.kn, dt, alpha)
+    walls.servo_vmax[wall] = vmax
+    state.marks[f"servo_target_{wall}"] = target
+
+
+def servo_integrate(state: LoadingState, result: RunResult, integral: float) -> None:
+    """Integral action at the chunk level: add ``integral`` times each servo wall's force
+    error to its target. A proportional servo following a moving boundary lags by a steady
+    force error (speed / gain); this removes it."""
+    force = wall_normal_forces(result)
+    for w in np.flatnonzero(result.scene.walls.servo):
+        target = state.marks.get(f"servo_target_{w}")
+        if target is not None:
+            key = f"servo_bias_{w}"
+            state.marks[key] = state.marks.get(key, 0.0) + integral * (target - force[w])
+
+
+# --------------------------------------------------------------------------------------------
+# the loop
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LoadingState:
+    """Everything that changes while a test runs (the loop state, one object)."""
+
+    scene: Scene
+    result: RunResult | None = None  # the last chunk's engine result
+    phase: str = "consolidate"
+    chunks: int = 0
+    steps: int = 0
+    #: chunk at which the current phase started
+    phase_chunk: int = 0
+    #: recorded rows, one list per column
+    series: dict[str, list[float]] = field(default_factory=dict)
+    #: saved states: name -> (row index, engine result)
+    saved: dict[str, tuple[int, RunResult]] = field(default_factory=dict)
+    #: test-specific scalars (reference sizes, peak so far, ...)
+    marks: dict[str, float] = field(default_factory=dict)
+    done: bool = False
+
+    @property
+    def rows(self) -> int:
+        return len(next(iter(self.series.values()), []))
+
+
+class LoadingTest:
+    """The test-specific parts of the loop; subclasses set the attributes and methods."""
+
+    name = "test"
+    chunk_steps = 200
+    dt_factor = 0.3
+    max_chunks = 10_000
+    log_interval = 5.0
+
+    def control(self, state: LoadingState) -> None:
+        """Set the walls of ``state.scene`` (velocities, servo targets and gains) for the
+        next chunk."""
+        raise NotImplementedError
+
+    def update(self, state: LoadingState, result: RunResult) -> dict[str, float] | None:
+        """After a chunk: change phase, save states, set ``state.done``; return the row to
+        record (or None)."""
+        raise NotImplementedError
+
+    def progress(self, state: LoadingState) -> str:
+        """One log line's worth of where the test is."""
+        return f"{state.phase}, chunk {state.chunks}"
+
+
+def next_dt(state: LoadingState, dt_factor: float) -> float:
+    """Time step of the next chunk: ``dt_factor`` of the critical step of the last chunk's
+    contacts (of the scene itself before the first chunk)."""
+    if state.result is None:
+        return dt_factor * critical_time_step(state.scene)
+    return dt_factor * state.result.dt_critical
+
+
+def loading_chunk(state: LoadingState, test: LoadingTest) -> None:
+    """The loop body: walls set, one engine chunk, row recorded, phase and stop decided."""
+    test.control(state)
+    result = run(state.scene, test.chunk_steps, dt=next_dt(state, test.dt_factor))
+    state.scene = result.scene
+    state.result = result
+    state.chunks += 1
+    state.steps += test.chunk_steps
+    row = test.update(state, result)
+    if row is not None:
+        record(state, row)
+
+
+def record(state: LoadingState, row: dict[str, float]) -> None:
+    """Append ``row`` to the series (every row has the same columns)."""
+    if state.series and set(row) != set(state.series):
+        raise RuntimeError(f"row columns {sorted(row)} differ from {sorted(state.series)}")
+    for key, value in row.items():
+        state.series.setdefault(key, []).append(float(value))
+
+
+def run_loading(state: LoadingState, test: LoadingTest) -> LoadingState:
+    """Run :func:`loading_chunk` until the test is done; :class:`LabError` past
+    ``test.max_chunks``. Logs a progress line every ``test.log_interval`` seconds."""
+    last = time.perf_counter()
+    while not state.done:
+        if state.chunks >= test.max_chunks:
+            raise LabError(f"{test.name}.max_chunks = {test.max_chunks} reached in the "
+                           f"{state.phase} phase ({test.progress(state)})")
+        loading_chunk(state, test)
+        now = time.perf_counter()
+        if now - last >= test.log_interval or state.done:
+            last = now
+            log.info("%s: %s", test.name, test.progress(state))
+    return state
+
+
+# --------------------------------------------------------------------------------------------
+# recording
+# --------------------------------------------------------------------------------------------
+
+#: meso-analysis columns of every series (gcrflow.analysis.analyze_state keys)
+MESO_COLUMNS = ("coordination_number", "fabric_a", "fabric_theta", "force_a_n", "force_a_t",
+                "sliding_fraction")
+
+
+def meso_row(result: RunResult) -> dict[str, float]:
+    """The meso-analysis columns of one state (contacts between bodies, walls left out)."""
+    from gcrflow.analysis import analyze_state
+
+    c, scene = result.contacts, result.scene
+    bond_broken = scene.bonds.broken if scene.bonds.count else None
+    meso = analyze_state(c.i, c.j, c.fn, c.ft, c.nx, c.ny, scene.clump,
+                         mu=scene.material.friction, bond_broken=bond_broken)
+    return {key: float(meso[key]) for key in MESO_COLUMNS}
+
+
+def series_dataset(series: dict[str, list[float]], meta: dict[str, tuple[str, str]],
+                   attrs: dict) -> xr.Dataset:
+    """The recorded series as a dataset along dimension ``step``; ``meta`` gives each
+    column's (units, long_name)."""
+    data = {}
+    for key, values in series.items():
+        units, long_name = meta[key]
+        data[key] = xr.Variable(("step",), np.asarray(values, np.float64),
+                                attrs={"units": units, "long_name": long_name})
+    return xr.Dataset(data, attrs=attrs)
+
+
+def state_dataset(result: RunResult, attrs: dict) -> xr.Dataset:
+    """A saved state: the scene with its contact list (``gcrflow analyze`` reads it) and the
+    test's values at that state as attributes."""
+    from gcrflow.io.scene import scene_to_dataset
+
+    ds = scene_to_dataset(result.scene, result)
+    ds.attrs.update(attrs)
+    return ds
+
+
+#: units and meaning of the meso columns
+MESO_META = {
+    "coordination_number": ("1", "contacts between bodies x 2 / bodies"),
+    "fabric_a": ("1", "contact-normal anisotropy a (Fourier fit of the 10 degree rose)"),
+    "fabric_theta": ("degree", "principal direction of the contact normals"),
+    "force_a_n": ("1", "normal-force anisotropy a_n"),
+    "force_a_t": ("1", "tangential-force anisotropy a_t"),
+    "sliding_fraction": ("1", "loaded contacts with |ft| at the Coulomb limit"),
+}
