@@ -150,8 +150,8 @@ def test_random_outline_is_star_shaped_and_elongated():
     # without roughness the long axis is x and the Feret ratio is near the elongation
     poly = random_outline(rng, 64, 2.0, 0.0)
     width, length = feret(poly)
-    assert polygon_moments(poly)[3] == pytest.approx(0.0, abs=0.02) or \
-        polygon_moments(poly)[3] == pytest.approx(np.pi, abs=0.02)
+    axis = polygon_moments(poly)[3]
+    assert min(axis, np.pi - axis) < 0.02
     assert length / width == pytest.approx(2.0, rel=0.01)
 
 
@@ -210,12 +210,13 @@ def _check_aggregates(ds: xr.Dataset) -> None:
     np.testing.assert_allclose(ds["passing_achieved"].values, recomputed)
 
 
-def test_gradation_within_3_points_on_the_default_biaxial_specimen():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gradation_within_3_points_on_the_default_biaxial_specimen(seed):
     # the default biaxial specimen (0.1 m x 0.2 m) of 0.8 mm disks: ~29,000 disks, BS = 4.8 mm,
     # aggregates 4.8 to 26.5 mm; the largest holds ~2 % of the solid area, so half an aggregate
     # (the placement's granularity) is well inside 3 points
     sample = lattice_sample(0.1, 0.2, 0.0008)
-    ds = clumps(load_config(), sample)
+    ds = clumps(load_config(overrides=[f"seed={seed}"]), sample)
     above = ds["sieve"].values >= ds.attrs["bs"]
     assert above.sum() == 5
     error = np.abs(ds["passing_achieved"] - ds["passing_target"]).values[above]
