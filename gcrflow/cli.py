@@ -179,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for stage in STAGES:
         _add_stage_parser(sub, stage)
+    _add_study_parsers(sub)
 
     p = sub.add_parser(
         "bench", help="engine speed against LAMMPS on the same dense state (BENCHMARKS.md)",
@@ -559,6 +560,195 @@ STAGE_SUMMARY: dict[str, tuple[str, ...]] = {
                 "peak_axial_strain", "servo_max_error"),
     "cbr": ("cbr", "cbr_2_54", "cbr_5_08", "origin_correction", "piston_speed"),
 }
+
+
+# ---- the study: guarded stage runs, merge, report, RO-Crate, VTK export (docs/workflow.md)
+
+
+def _add_study_parsers(sub) -> None:
+    p = sub.add_parser(
+        "guard", help="run a stage command; record a failure (exit 2) as failure datasets",
+        description="Run COMMAND (a gcrflow stage writing the --out files). On exit status 2 "
+                    "(bad input, an instability) write a failure dataset to every --out and "
+                    "exit 0; when an --in file is a failure dataset, do not run COMMAND and "
+                    "record the upstream failure. Other exit statuses are passed on.")
+    p.add_argument("--out", nargs="+", type=_out_path, required=True, metavar="OUT.nc",
+                   help="the files COMMAND writes")
+    p.add_argument("--in", dest="inputs", nargs="+", default=[], metavar="IN.nc",
+                   help="the input files of COMMAND")
+    p.add_argument("--log", type=_out_path, default=None, metavar="LOG",
+                   help="write COMMAND's output here (default: standard error)")
+    p.add_argument("cmd", nargs=argparse.REMAINDER, metavar="-- COMMAND ...")
+    p.set_defaults(func=cmd_guard)
+
+    p = sub.add_parser(
+        "merge", help="merge a study's runs into the study dataset (results/study.nc)",
+        description="Read every file of every run of the study table (the run directories "
+                    "under --runs, as the Snakefile names them) and write the study dataset.")
+    p.add_argument("--config", default=None, metavar="FILE.yaml",
+                   help="study config (default params/config.yaml): seed, study.*")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one dotted config key (repeatable)")
+    p.add_argument("--table", required=True, metavar="STUDY.tsv", help="the study table")
+    p.add_argument("--runs", required=True, type=Path, metavar="DIR",
+                   help="directory holding one directory per run")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="the study dataset")
+    p.set_defaults(func=cmd_merge)
+
+    p = sub.add_parser(
+        "report", help="the study's self-contained HTML report",
+        description="Write the HTML report of STUDY.nc (figures embedded) and, with "
+                    "--figures, each figure as a PNG.")
+    p.add_argument("study", metavar="STUDY.nc", help="study dataset written by merge")
+    p.add_argument("--states", nargs="*", default=[], metavar="STATE.nc",
+                   help="saved states whose rose diagram and force-chain map are drawn")
+    p.add_argument("--lab", default="params/lab.csv", metavar="LAB.csv",
+                   help="laboratory values (default params/lab.csv; skipped if absent)")
+    p.add_argument("--benchmarks", default=None, metavar="DIR",
+                   help="Snakemake benchmark directory (run times and memory per stage)")
+    p.add_argument("--run", type=_int_at_least(0), default=0, metavar="N",
+                   help="run whose Mohr circles are drawn (default 0)")
+    p.add_argument("--figures", type=Path, default=None, metavar="DIR",
+                   help="also write every figure as DIR/NAME.png (DIR replaced)")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.html",
+                   help="the report page")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "crate", help="Workflow Run RO-Crate of a study run",
+        description="Write a Workflow Run RO-Crate directory: the workflow, its inputs and "
+                    "outputs, the run's parameters and the software versions.")
+    p.add_argument("--config", required=True, metavar="FILE.yaml", help="the resolved config")
+    p.add_argument("--table", required=True, metavar="STUDY.tsv", help="the study table")
+    p.add_argument("--study", required=True, metavar="STUDY.nc", help="the study dataset")
+    p.add_argument("--report", required=True, metavar="STUDY.html", help="the report")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="crate directory")
+    p.set_defaults(func=cmd_crate)
+
+    p = sub.add_parser(
+        "export", help="a saved state as VTK files for ParaView (meshio)",
+        description="Write STATE.nc as OUT.vtu (disks: radius, velocity, omega, clump), "
+                    "OUT_contacts.vtu (contact forces) and OUT_walls.vtu.")
+    p.add_argument("state", metavar="STATE.nc", help="a scene or saved state")
+    p.add_argument("--vtk", action="store_true", required=True,
+                   help="VTK output (the one format for now)")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.vtu",
+                   help="particles file; the contacts and walls go beside it")
+    p.set_defaults(func=cmd_export)
+
+
+def _existing_file(path: str | os.PathLike, what: str) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise CLIError(f"{path}: no such {what}")
+    return path
+
+
+def cmd_guard(args, argv) -> int:
+    from gcrflow.io.failure import run_guarded
+
+    cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
+    if not cmd:
+        raise CLIError("guard: no command given after --")
+    try:
+        return run_guarded(cmd, args.out, args.inputs, args.log)
+    except FileNotFoundError as exc:
+        raise CLIError(f"guard: {cmd[0]}: cannot run ({exc.strerror or exc})") from None
+
+
+def cmd_merge(args, argv) -> int:
+    from gcrflow.config import load_config
+    from gcrflow.io.merge import merge_study
+    from gcrflow.io.stage import write_stage_output
+    from gcrflow.io.study import load_study
+
+    try:
+        config = load_config(args.config, args.overrides)
+        table = load_study(args.table)
+        study = config["study"]
+        ds = merge_study(table, args.runs, study=study["name"], study_seed=int(config["seed"]),
+                         confining=study["confining"], biaxial_states=study["biaxial_states"],
+                         cbr_states=study["cbr_states"], command=_command_line(argv),
+                         sources=[args.table, *([args.config] if args.config else [])])
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    try:
+        write_stage_output(ds, args.out)
+    except OSError as exc:
+        raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
+    log.info("wrote %s: %d runs (%d failed) x %d confinements", args.out, ds.sizes["run"],
+             ds.attrs["failed_runs"], ds.sizes["confining"])
+    return EXIT_OK
+
+
+def cmd_report(args, argv) -> int:
+    import shutil
+    import tempfile
+
+    import xarray as xr
+
+    from gcrflow.io.atomic import write_bytes, write_text
+    from gcrflow.report.study import load_lab_table, study_report
+
+    study_path = _existing_file(args.study, "study dataset")
+    states = [_existing_file(p, "state file") for p in args.states]
+    try:
+        lab = load_lab_table(args.lab) if Path(args.lab).is_file() else None
+        with xr.open_dataset(study_path) as ds:
+            report = study_report(ds.load(), states=states, lab=lab, lab_source=args.lab,
+                                  benchmarks=args.benchmarks, report_run=args.run)
+    except (OSError, ValueError, KeyError) as exc:
+        raise CLIError(f"report: {exc}") from None
+    tmp_dir = None
+    if args.figures is not None:
+        if not args.figures.parent.is_dir():
+            raise CLIError(f"--figures {args.figures}: directory {str(args.figures.parent)!r} "
+                           "does not exist")
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{args.figures.name}.",
+                                        dir=args.figures.parent))
+        for name, png in report.figures.items():
+            write_bytes(tmp_dir / f"{name}.png", png)
+    try:
+        write_text(args.out, report.html)
+    except OSError as exc:
+        if tmp_dir is not None:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
+    if tmp_dir is not None:
+        shutil.rmtree(args.figures, ignore_errors=True)
+        os.replace(tmp_dir, args.figures)
+    log.info("wrote %s (%d figures, %.0f kB)", args.out, len(report.figures),
+             len(report.html) / 1e3)
+    return EXIT_OK
+
+
+def cmd_crate(args, argv) -> int:
+    from gcrflow.io.rocrate import write_crate
+
+    paths = {k: _existing_file(getattr(args, k), k) for k in ("config", "table", "study",
+                                                              "report")}
+    try:
+        meta = write_crate(args.out, **paths)
+    except (OSError, ValueError) as exc:
+        raise CLIError(f"crate: {exc}") from None
+    log.info("wrote %s", meta)
+    return EXIT_OK
+
+
+def cmd_export(args, argv) -> int:
+    from gcrflow.io.scene import SceneError, open_scene_dataset
+    from gcrflow.io.vtk import export_vtk
+
+    try:
+        ds = open_scene_dataset(args.state)
+        paths = export_vtk(ds, args.out, source=args.state)
+    except SceneError as exc:
+        raise CLIError(str(exc)) from None
+    except OSError as exc:
+        raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
+    log.info("wrote %s", ", ".join(map(str, paths)))
+    return EXIT_OK
 
 
 # ---- bench

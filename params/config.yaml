@@ -5,6 +5,15 @@ checkpoint:
 demo:
   particles: 300   # disks in the demo box
   steps: 50000     # time steps
+study:                   # what `snakemake` runs (docs/workflow.md)
+  name: quick            # sweep table params/study_<name>.tsv: quick (default) or paper
+  table: null            # or the path of another sweep table
+  confining: [100000.0, 200000.0, 300000.0]   # Pa, one biaxial test each
+  biaxial_states: [peak] # saved biaxial states given the meso-analysis
+  cbr_states: []         # saved CBR states given the meso-analysis
+  report_run: 0          # run whose states the report's roses and force-chain maps show
+# Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
+# Missing keys take their schema default.
 # Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
 # Missing keys take their schema default.
 sample:

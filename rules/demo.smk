@@ -1,4 +1,4 @@
-from gcrflow.io.provenance import engine_hash
+# The engine demo (no longer the default target): a few hundred disks settling in a box.
 
 
 rule demo:
@@ -9,13 +9,16 @@ rule demo:
     benchmark:
         "results/benchmarks/demo.tsv"
     params:
-        engine=engine_hash(),
+        gcrflow=GCRFLOW,
+        engine=ENGINE,
         particles=config["demo"]["particles"],
         steps=config["demo"]["steps"],
         seed=config["seed"],
     threads: 2
+    conda:
+        ENV
     resources:
         mem_mb=2000,
     shell:
-        "NUMBA_NUM_THREADS={threads} gcrflow demo --particles {params.particles} "
+        "NUMBA_NUM_THREADS={threads} {params.gcrflow} demo --particles {params.particles} "
         "--steps {params.steps} --seed {params.seed} --out {output} > {log} 2>&1"

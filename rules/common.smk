@@ -1,0 +1,75 @@
+# The study's table, runs and file names; shared by every rule (gcrflow.io.study).
+import os
+import shlex
+
+from snakemake.utils import Paramspace
+
+from gcrflow.io.provenance import engine_hash
+from gcrflow.io.study import SWEPT, confining_label, load_study, run_files, run_id, run_overrides
+
+STUDY = config["study"]["name"]
+STUDY_TABLE = config["study"]["table"] or os.path.join(
+    workflow.basedir, "params", f"study_{STUDY}.tsv")
+TABLE = load_study(STUDY_TABLE)
+PARAMSPACE = Paramspace(TABLE[list(SWEPT)], filename_params="*", single_wildcard="run")
+ROWS = {run_id(row): row for row in TABLE.to_dict("records")}
+CONFINING = [confining_label(c) for c in config["study"]["confining"]]
+BIAXIAL_STATES = list(config["study"]["biaxial_states"])
+CBR_STATES = list(config["study"]["cbr_states"])
+RUNS_DIR = f"results/{STUDY}/runs"
+RUN_DIR = f"{RUNS_DIR}/{{run}}"
+LOGS = f"results/{STUDY}/logs/{{run}}"
+BENCH = f"results/{STUDY}/benchmarks/{{run}}"
+STUDY_CONFIG = f"results/{STUDY}/config.yaml"
+ENGINE = engine_hash()  # engine changes rerun every stage (--rerun-triggers params)
+ENV = "envs/gcrflow.yaml"
+# every rule runs the gcrflow of this checkout, whatever else is installed
+GCRFLOW = (f"PYTHONPATH={shlex.quote(workflow.basedir)}${{PYTHONPATH:+:$PYTHONPATH}} "
+           "python -m gcrflow")
+
+
+wildcard_constraints:
+    run="[^/]+",
+    geometry="biaxial|cbr",
+    confining="[0-9.e+]+",
+    state="[A-Za-z0-9]+",
+
+
+def run_sets(geometry=None):
+    """The --set options of one run's stages on a specimen geometry (default: the rule's
+    {geometry} wildcard): its swept keys, extra columns and derived seed."""
+
+    def sets(wildcards):
+        g = geometry or wildcards.get("geometry")
+        items = run_overrides(int(config["seed"]), ROWS[wildcards.run], g)
+        return " ".join(f"--set {shlex.quote(item)}" for item in items)
+
+    return sets
+
+
+def all_run_files():
+    """Every file of every run of the study (what the merge reads)."""
+    return [str(path) for run in PARAMSPACE.instance_patterns
+            for path in run_files(f"{RUNS_DIR}/{run}", config["study"]["confining"],
+                                  BIAXIAL_STATES, CBR_STATES).values()]
+
+
+def check_states(stage, states):
+    """The analysed states must be among those the stage saves (``<stage>.save_states``)."""
+    saved = config.get(stage, {}).get("save_states")
+    missing = [s for s in states if saved is not None and s not in saved]
+    if missing:
+        raise ValueError(f"study.{stage}_states: {missing[0]!r} is not saved by the stage "
+                         f"({stage}.save_states = {saved})")
+
+
+check_states("biaxial", BIAXIAL_STATES)
+check_states("cbr", CBR_STATES)
+
+
+def report_states(wildcards=None):
+    """The saved states of the run the report draws (study.report_run)."""
+    run = list(PARAMSPACE.instance_patterns)[int(config["study"]["report_run"]) % len(TABLE)]
+    files = run_files(f"{RUNS_DIR}/{run}", config["study"]["confining"], BIAXIAL_STATES,
+                      CBR_STATES)
+    return [str(p) for role, p in files.items() if "_state_" in role]

@@ -1,0 +1,67 @@
+# Stages 1 and 2 (method.md): the dense sample of each geometry, then its coarse aggregates.
+
+
+rule study_config:
+    output:
+        STUDY_CONFIG,
+    params:
+        gcrflow=GCRFLOW,
+        config=config,
+    log:
+        f"results/{STUDY}/logs/study_config.log",
+    run:
+        import yaml
+
+        from gcrflow.io.atomic import write_text
+
+        write_text(output[0], yaml.safe_dump(params.config, sort_keys=True))
+
+
+rule prepare:
+    input:
+        config=STUDY_CONFIG,
+    output:
+        f"{RUN_DIR}/prepare_{{geometry}}.nc",
+    log:
+        f"{LOGS}/prepare_{{geometry}}.log",
+    benchmark:
+        f"{BENCH}/prepare_{{geometry}}.tsv"
+    params:
+        gcrflow=GCRFLOW,
+        engine=ENGINE,
+        sets=run_sets(),
+    threads: 1
+    conda:
+        ENV
+    resources:
+        mem_mb=2000,
+        runtime=120,
+    shell:
+        "NUMBA_NUM_THREADS={threads} {params.gcrflow} guard --log {log} --out {output} -- "
+        "python -m gcrflow prepare --config {input.config} {params.sets} --out {output}"
+
+
+rule clumps:
+    input:
+        config=STUDY_CONFIG,
+        sample=f"{RUN_DIR}/prepare_{{geometry}}.nc",
+    output:
+        f"{RUN_DIR}/clumps_{{geometry}}.nc",
+    log:
+        f"{LOGS}/clumps_{{geometry}}.log",
+    benchmark:
+        f"{BENCH}/clumps_{{geometry}}.tsv"
+    params:
+        gcrflow=GCRFLOW,
+        engine=ENGINE,
+        sets=run_sets(),
+    threads: 1
+    conda:
+        ENV
+    resources:
+        mem_mb=2000,
+        runtime=120,
+    shell:
+        "NUMBA_NUM_THREADS={threads} {params.gcrflow} guard --log {log} --out {output} "
+        "--in {input.sample} -- python -m gcrflow clumps {input.sample} --config {input.config} "
+        "{params.sets} --out {output}"

@@ -1,0 +1,82 @@
+# The study: every run merged into results/study.nc, the HTML report, the RO-Crate.
+
+
+rule merge:
+    input:
+        config=STUDY_CONFIG,
+        table=STUDY_TABLE,
+        runs=all_run_files(),
+    output:
+        "results/study.nc",
+    log:
+        f"results/{STUDY}/logs/merge.log",
+    benchmark:
+        f"results/{STUDY}/benchmarks/merge.tsv"
+    params:
+        gcrflow=GCRFLOW,
+        runs_dir=lambda wildcards, input: os.path.dirname(os.path.dirname(input.runs[0])),
+    threads: 1
+    conda:
+        ENV
+    resources:
+        mem_mb=4000,
+        runtime=30,
+    shell:
+        "{params.gcrflow} merge --config {input.config} --table {input.table} "
+        "--runs {params.runs_dir} --out {output} > {log} 2>&1"
+
+
+rule report:
+    input:
+        study="results/study.nc",
+        states=report_states(),
+    output:
+        html="reports/study.html",
+        figures=report(
+            directory("reports/figures"),
+            patterns=["{name}.png"],
+            caption="../reports/caption.rst",
+            category="Study",
+        ),
+    log:
+        f"results/{STUDY}/logs/report.log",
+    benchmark:
+        f"results/{STUDY}/benchmarks/report.tsv"
+    params:
+        gcrflow=GCRFLOW,
+        lab=os.path.join(workflow.basedir, "params", "lab.csv"),
+        benchmarks=f"results/{STUDY}/benchmarks",
+    threads: 1
+    conda:
+        ENV
+    resources:
+        mem_mb=4000,
+        runtime=30,
+    shell:
+        "{params.gcrflow} report {input.study} --states {input.states} --lab {params.lab} "
+        "--benchmarks {params.benchmarks} --figures {output.figures} --out {output.html} "
+        "> {log} 2>&1"
+
+
+rule crate:
+    input:
+        config=STUDY_CONFIG,
+        table=STUDY_TABLE,
+        study="results/study.nc",
+        report="reports/study.html",
+    output:
+        "results/crate/ro-crate-metadata.json",
+    log:
+        f"results/{STUDY}/logs/crate.log",
+    params:
+        gcrflow=GCRFLOW,
+        crate=lambda wildcards, output: os.path.dirname(output[0]),
+    threads: 1
+    conda:
+        ENV
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    shell:
+        "{params.gcrflow} crate --config {input.config} --table {input.table} --study {input.study} "
+        "--report {input.report} --out {params.crate} > {log} 2>&1"
