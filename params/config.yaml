@@ -14,8 +14,6 @@ study:                   # what `snakemake` runs (docs/workflow.md)
   report_run: 0          # run whose states the report's roses and force-chain maps show
 # Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
 # Missing keys take their schema default.
-# Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
-# Missing keys take their schema default.
 sample:
   geometry: biaxial      # biaxial | cbr (sets the default width x height)
   width: null            # m; null: geometry default (biaxial 0.100, cbr 0.1524)
