@@ -25,8 +25,10 @@ Use in a stage (``gcrflow/sample/prepare.py`` is the example)::
 The file is itself a scene file (``shared/docs/scene-format.md``: ``gcrflow run`` and
 ``xarray`` open it) with the global attributes ``checkpoint_stage``,
 ``checkpoint_identity`` (JSON: stage, config hash, input sha256, engine hash),
-``checkpoint_state`` and ``checkpoint_series`` (JSON, floats written exactly) and
-``checkpoint_wall_time_s`` (wall time spent before the checkpoint, s).
+``checkpoint_state`` (JSON, floats written exactly), ``checkpoint_series`` (JSON list of the
+series names) and ``checkpoint_wall_time_s`` (wall time spent before the checkpoint, s); each
+series ``name`` is the variable ``checkpoint_series_<name>`` on its own dimension
+``checkpoint_<name>`` (numbers only, stored with their dtype, so every bit survives).
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from gcrflow.engine.state import Scene
 
@@ -141,7 +145,12 @@ class Checkpoint:
         """The saved progress if a checkpoint exists, else None. Raises
         :class:`CheckpointError` naming the file and what differs when it belongs to another
         config, other inputs or another engine, or cannot be read."""
-        if self.path is None or not self.path.exists():
+        if self.path is None:
+            return None
+        # temporaries of a checkpoint write that was killed half-way (atomic_path's names)
+        for stale in self.path.parent.glob(f".{self.path.name}.*.tmp"):
+            stale.unlink(missing_ok=True)
+        if not self.path.exists():
             return None
         from gcrflow.io.scene import SceneError, dataset_to_scene, open_scene_dataset
 
@@ -153,7 +162,8 @@ class Checkpoint:
         try:
             saved_identity = json.loads(ds.attrs["checkpoint_identity"])
             state = json.loads(ds.attrs["checkpoint_state"])
-            series = json.loads(ds.attrs["checkpoint_series"])
+            series = {name: ds[f"checkpoint_series_{name}"].values.tolist()
+                      for name in json.loads(ds.attrs["checkpoint_series"])}
             before = float(ds.attrs.get("checkpoint_wall_time_s", 0.0))
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{self.path}: not a gcrflow checkpoint (attribute {exc}); "
@@ -169,7 +179,7 @@ class Checkpoint:
             scene = dataset_to_scene(ds, source=self.path)
         except SceneError as exc:
             raise CheckpointError(f"checkpoint {exc}; {hint}") from None
-        if not isinstance(state, dict) or not isinstance(series, dict):
+        if not isinstance(state, dict):
             raise CheckpointError(f"{self.path}: checkpoint state is not a mapping; {hint}")
         self._before = before if math.isfinite(before) else 0.0
         log.info("resuming from checkpoint %s (step %d, %.3g s of wall time before)",
@@ -190,11 +200,16 @@ class Checkpoint:
         if dataclasses.is_dataclass(state):
             state = dataclasses.asdict(state)
         ds = scene_to_dataset(scene)
+        for name, values in series.items():
+            data = np.asarray(list(values))
+            if data.dtype.kind not in "biuf" or data.ndim != 1:
+                raise TypeError(f"checkpoint series {name!r} must be a list of numbers")
+            ds[f"checkpoint_series_{name}"] = ((f"checkpoint_{name}",), data)
         ds.attrs.update({
             "checkpoint_stage": self.identity["stage"],
             "checkpoint_identity": _dumps(self.identity),
             "checkpoint_state": _dumps(dict(state)),
-            "checkpoint_series": _dumps({k: list(v) for k, v in series.items()}),
+            "checkpoint_series": _dumps(list(series)),
             "checkpoint_wall_time_s": float(self.wall_time_s),
             "checkpoint_created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         })
