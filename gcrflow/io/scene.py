@@ -484,6 +484,29 @@ class _Checker:
                             f"not a particle index in [{lo}, {hi}){extra}")
 
 
+def _check_overlapping_walls(ck: _Checker, w: dict) -> None:
+    """Refuse two walls lying on the same line and facing the same side over a common
+    stretch: particles there would feel the wall twice (twice its stiffness)."""
+    p0 = np.stack([w["wall_x0"], w["wall_y0"]], axis=1)
+    p1 = np.stack([w["wall_x1"], w["wall_y1"]], axis=1)
+    d = p1 - p0
+    length = np.hypot(d[:, 0], d[:, 1])
+    u = d / length[:, None]
+    for a in range(len(length)):
+        for b in range(a + 1, len(length)):
+            if u[a] @ u[b] < 1.0 - 1e-9:  # not parallel with the same normal side
+                continue
+            offset = p0[b] - p0[a]
+            if abs(offset[0] * u[a, 1] - offset[1] * u[a, 0]) > 1e-9 * length[a]:
+                continue  # parallel, on another line
+            s0, s1 = sorted((float(offset @ u[a]), float((p1[b] - p0[a]) @ u[a])))
+            common = min(s1, length[a]) - max(s0, 0.0)
+            if common > 1e-9 * min(length[a], length[b]):
+                raise ck.fail("variable 'wall_x0'", f"walls {a} and {b} overlap: collinear, "
+                              f"facing the same side over {common:.6g} m (particles would "
+                              "feel both)")
+
+
 def dataset_to_scene(ds: xr.Dataset, source: str | os.PathLike | None = None) -> Scene:
     """The exact inverse of :func:`scene_to_dataset`: a new :class:`Scene` (arrays copied).
 
@@ -559,6 +582,7 @@ def dataset_to_scene(ds: xr.Dataset, source: str | os.PathLike | None = None) ->
             k = bad[0]
             raise ck.fail("variable 'wall_x1'", f"wall {k} has zero length (end points "
                           f"({w['wall_x0'][k]!r}, {w['wall_y0'][k]!r}) twice)")
+        _check_overlapping_walls(ck, w)
         walls = Walls(
             p0=np.ascontiguousarray(np.stack([w["wall_x0"], w["wall_y0"]], axis=1)),
             p1=np.ascontiguousarray(np.stack([w["wall_x1"], w["wall_y1"]], axis=1)),
