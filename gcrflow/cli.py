@@ -216,18 +216,39 @@ def build_parser() -> argparse.ArgumentParser:
 # --------------------------------------------------------------------------------------------
 
 
-def advance(scene, steps: int, *, dt=None, dt_factor=0.2, integrator="verlet", label="run"):
-    """Run the engine ``steps`` steps in one call; returns ``(result, wall_time_s)``.
+#: wall time of one engine call of `run` and `demo` between two progress reports (s)
+ADVANCE_CHUNK_S = 2.0
 
-    One call, not chunks: the engine does not (yet) continue a velocity-Verlet run
-    bit-identically from a restart, so progress chunks would change the result. It logs the
-    start and the end; a progress line every few seconds needs a callback in the engine.
+
+def advance(scene, steps: int, *, dt=None, dt_factor=0.2, integrator="verlet", label="run"):
+    """Run the engine ``steps`` steps; returns ``(result, wall_time_s)``.
+
+    In chunks of about ``ADVANCE_CHUNK_S`` of wall time, with a progress bar (a log line off
+    a terminal) between them: the engine continues a run bit for bit from its own end state,
+    so the result is the one of a single call (the same ``dt``, fixed by the first chunk, and
+    its ``dt_critical``; ``rebuilds`` is summed over the chunks).
     """
     from gcrflow.engine import run
+    from gcrflow.io.progress import Progress
 
     t0 = time.perf_counter()
     log.info("%s: %d steps ...", label, steps)
-    result = run(scene, steps, dt=dt, dt_factor=dt_factor, integrator=integrator)
+    progress = Progress(label, steps)
+    result, done, chunk, rebuilds, first = None, 0, min(steps, 1000), 0, None
+    while result is None or done < steps:
+        n = min(chunk, steps - done)
+        c0 = time.perf_counter()
+        result = run(scene if result is None else result.scene, n,
+                     dt=dt if result is None else result.dt, dt_factor=dt_factor,
+                     integrator=integrator)
+        first = first or result
+        rebuilds += result.rebuilds
+        done += n
+        chunk = max(100, int(n * ADVANCE_CHUNK_S / max(time.perf_counter() - c0, 1e-3)))
+        if done < steps:
+            progress.update(done, f"step {done} of {steps}, t = {result.scene.time:.6g} s")
+    progress.close()
+    result.steps, result.rebuilds, result.dt_critical = steps, rebuilds, first.dt_critical
     wall_time = time.perf_counter() - t0
     rate = steps / wall_time if wall_time > 0 else float("inf")
     log.info("%s: %d steps in %.3g s (%.3g steps/s), dt = %.4g s (critical %.4g s)", label,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import xarray as xr
 
 from gcrflow.engine import run
 from gcrflow.io.scene import read_scene, write_scene
@@ -85,3 +86,30 @@ def test_neighbour_skin_does_not_change_the_result(scene):
     b = run(scene, A + B, skin=0.6 * 2e-3)
     assert a.rebuilds > b.rebuilds
     assert differences(result_bits(a), result_bits(b)) == []
+
+
+def test_run_command_in_chunks_is_one_call(tmp_path, monkeypatch, capsys):
+    """`gcrflow run` advances in chunks between progress reports: the output is the single
+    call's, bit for bit (contacts and stress included)."""
+    import gcrflow.engine
+    from gcrflow import cli
+
+    monkeypatch.setattr(cli, "ADVANCE_CHUNK_S", 1e-9)  # chunks of 1000, then 100 steps
+    calls = []
+
+    def counted(scene, steps, **kw):
+        calls.append(steps)
+        return run(scene, steps, **kw)
+
+    monkeypatch.setattr(gcrflow.engine, "run", counted)
+    src, out = tmp_path / "s.nc", tmp_path / "o.nc"
+    write_scene(pile(seed=7), src)
+    assert cli.main(["-q", "run", str(src), "--steps", "1250", "--out", str(out)]) == 0
+    assert calls == [1000, 100, 100, 50]
+    whole = run(read_scene(src), 1250)
+    back = read_scene(out)
+    assert differences(scene_bits(back), scene_bits(whole.scene)) == []
+    with xr.open_dataset(out) as ds:
+        assert ds["fn"].values.tobytes() == whole.contacts.fn.tobytes()
+        assert ds.attrs["stress_xx"] == whole.stress[0, 0]
+        assert ds.attrs["dt_critical"] == whole.dt_critical
