@@ -10,7 +10,7 @@ study:                   # what `snakemake` runs (docs/workflow.md)
   table: null            # or the path of another sweep table
   confining: [100000.0, 200000.0, 300000.0]   # Pa, one biaxial test each
   biaxial_states: [peak] # saved biaxial states given the meso-analysis
-  cbr_states: []         # saved CBR states given the meso-analysis
+  cbr_states: [2.54mm]   # saved CBR states given the meso-analysis (under the piston)
   report_run: 0          # run whose states the report's roses and force-chain maps show
 # Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
 # Missing keys take their schema default.

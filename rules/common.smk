@@ -5,7 +5,16 @@ import shlex
 from snakemake.utils import Paramspace
 
 from gcrflow.io.provenance import engine_hash
-from gcrflow.io.study import SWEPT, confining_label, load_study, run_files, run_id, run_overrides
+from gcrflow.io.study import (
+    SWEPT,
+    clumped,
+    confining_label,
+    load_study,
+    run_files,
+    run_id,
+    run_overrides,
+    sample_role,
+)
 
 STUDY = config["study"]["name"]
 STUDY_TABLE = config["study"]["table"] or os.path.join(
@@ -32,7 +41,7 @@ wildcard_constraints:
     run="[^/]+",
     geometry="biaxial|cbr",
     confining="[0-9.e+]+",
-    state="[A-Za-z0-9]+",
+    state="[A-Za-z0-9.]+",
 
 
 def run_sets(geometry=None):
@@ -51,25 +60,19 @@ def all_run_files():
     """Every file of every run of the study (what the merge reads)."""
     return [str(path) for run in PARAMSPACE.instance_patterns
             for path in run_files(f"{RUNS_DIR}/{run}", config["study"]["confining"],
-                                  BIAXIAL_STATES, CBR_STATES).values()]
-
-
-def check_states(stage, states):
-    """The analysed states must be among those the stage saves (``<stage>.save_states``)."""
-    saved = config.get(stage, {}).get("save_states")
-    missing = [s for s in states if saved is not None and s not in saved]
-    if missing:
-        raise ValueError(f"study.{stage}_states: {missing[0]!r} is not saved by the stage "
-                         f"({stage}.save_states = {saved})")
-
-
-check_states("biaxial", BIAXIAL_STATES)
-check_states("cbr", CBR_STATES)
+                                  BIAXIAL_STATES, CBR_STATES, clumped(ROWS[run])).values()]
 
 
 def report_states(wildcards=None):
     """The saved states of the run the report draws (study.report_run)."""
     run = list(PARAMSPACE.instance_patterns)[int(config["study"]["report_run"]) % len(TABLE)]
     files = run_files(f"{RUNS_DIR}/{run}", config["study"]["confining"], BIAXIAL_STATES,
-                      CBR_STATES)
+                      CBR_STATES, clumped(ROWS[run]))
     return [str(p) for role, p in files.items() if "_state_" in role]
+
+
+def test_sample(geometry):
+    """The sample a run's test on ``geometry`` reads: clumped, or the dense sample when the
+    run's bs_ratio is 0."""
+    return lambda wildcards: (f"{RUNS_DIR}/{wildcards.run}/"
+                              f"{sample_role(geometry, clumped(ROWS[wildcards.run]))}.nc")

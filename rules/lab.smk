@@ -6,7 +6,7 @@
 rule biaxial:
     input:
         config=STUDY_CONFIG,
-        sample=f"{RUN_DIR}/clumps_biaxial.nc",
+        sample=test_sample("biaxial"),
     output:
         main=f"{RUN_DIR}/biaxial_{{confining}}.nc",
         states=[f"{RUN_DIR}/biaxial_{{confining}}_state_{s}.nc" for s in BIAXIAL_STATES],
@@ -34,7 +34,7 @@ rule biaxial:
 rule cbr:
     input:
         config=STUDY_CONFIG,
-        sample=f"{RUN_DIR}/clumps_cbr.nc",
+        sample=test_sample("cbr"),
     output:
         main=f"{RUN_DIR}/cbr.nc",
         states=[f"{RUN_DIR}/cbr_state_{s}.nc" for s in CBR_STATES],

@@ -100,22 +100,30 @@ def run_guarded(command: Sequence[str], outputs: Sequence[str | os.PathLike],
     stage = _stage_name(command)
     started = time.perf_counter()
     upstream = next(((p, f) for p in inputs if (f := read_failure(p)) is not None), None)
+    log_file = Path(log) if log is not None else None
     if upstream is not None:
         path, failure = upstream
         error = f"not run: input {path} failed in {failure['failed_stage']}: {failure['error']}"
-        status, stderr = EXIT_BAD_INPUT, f"gcrflow: error: {error}\n"
+        status, output = EXIT_BAD_INPUT, f"gcrflow: error: {error}\n"
+        if log_file is not None:
+            log_file.write_text(f"$ {cmd_text}\n{output}", encoding="utf-8")
+    elif log_file is not None:  # the log fills as the stage runs (its progress lines)
+        with open(log_file, "w", encoding="utf-8") as f:
+            f.write(f"$ {cmd_text}\n")
+            f.flush()
+            status = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT,
+                                    check=False).returncode
+        output = log_file.read_text(encoding="utf-8", errors="replace")
     else:
         proc = subprocess.run(command, capture_output=True, text=True, check=False)
-        status, stderr = proc.returncode, proc.stdout + proc.stderr
-        error = _error_line(proc.stderr)
-    if log is not None:
-        from gcrflow.io.atomic import write_text
-
-        write_text(log, f"$ {cmd_text}\n{stderr}" + (
-            f"gcrflow guard: exit status {status}: failure recorded in "
-            f"{', '.join(map(str, outputs))}\n" if status == EXIT_BAD_INPUT else ""))
-    else:
-        sys.stderr.write(stderr)
+        status, output = proc.returncode, proc.stdout + proc.stderr
+        sys.stderr.write(output)
+    if upstream is None:
+        error = _error_line(output)
+    if status == EXIT_BAD_INPUT and log_file is not None:
+        with open(log_file, "a", encoding="utf-8") as f:
+            f.write(f"gcrflow guard: exit status {status}: failure recorded in "
+                    f"{', '.join(map(str, outputs))}\n")
     if status != EXIT_BAD_INPUT:
         return status
     ds = failure_dataset(stage, error, status, cmd_text, inputs,

@@ -24,9 +24,9 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from gcrflow.io.study import SWEPT, confining_label, run_files, run_id, run_seed
+from gcrflow.io.study import SWEPT, clumped, confining_label, run_files, run_id, run_seed
 
-__all__ = ["MergeError", "merge_study", "mohr_coulomb", "STATE_ATTRS"]
+__all__ = ["MergeError", "merge_study", "STATE_ATTRS"]
 
 #: meso-analysis attributes carried per analysed state (``gcrflow analyze``)
 STATE_ATTRS = {
@@ -62,6 +62,10 @@ BIAXIAL_ATTRS = {
     "peak_friction_angle": ("degree", "peak mobilised friction angle"),
     "residual_friction_angle": ("degree", "residual mobilised friction angle"),
     "peak_axial_strain": ("1", "axial strain at the peak"),
+    "peak_sigma1": ("Pa", "major principal stress at the peak"),
+    "peak_sigma3": ("Pa", "minor principal stress at the peak"),
+    "residual_sigma1": ("Pa", "major principal stress of the residual state"),
+    "residual_sigma3": ("Pa", "minor principal stress of the residual state"),
 }
 #: per-run attributes of the CBR test (``gcrflow cbr``)
 CBR_ATTRS = {
@@ -119,24 +123,18 @@ def _interp(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.interp(grid, x[ok][order], y[ok][order], left=np.nan, right=np.nan)
 
 
-def mohr_coulomb(sigma1: np.ndarray, sigma3: np.ndarray) -> tuple[float, float, float]:
-    """Mohr-Coulomb envelope through failure states (compression positive): least squares of
-    ``t = c cos(phi) + s sin(phi)`` with ``s = (s1 + s3) / 2``, ``t = (s1 - s3) / 2``; returns
-    the cohesion ``c`` (Pa), the friction angle ``phi`` (degrees) and the R^2 of the fit.
-    Needs two failure states or more; NaN otherwise."""
-    s1, s3 = np.asarray(sigma1, float), np.asarray(sigma3, float)
-    ok = np.isfinite(s1) & np.isfinite(s3)
-    s, t = (s1[ok] + s3[ok]) / 2.0, (s1[ok] - s3[ok]) / 2.0
-    if s.size < 2 or np.ptp(s) == 0:
+def _envelope(sigma3: np.ndarray, sigma1: np.ndarray) -> tuple[float, float, float]:
+    """Cohesion (Pa), friction angle (degree) and R^2 of the Mohr-Coulomb envelope through the
+    finite failure states (:func:`gcrflow.lab.mohr_coulomb.mohr_coulomb`); NaN when they do
+    not make one (fewer than two confinements left, say, after a failed test)."""
+    from gcrflow.lab.mohr_coulomb import mohr_coulomb
+
+    ok = np.isfinite(sigma3) & np.isfinite(sigma1)
+    try:
+        mc = mohr_coulomb(sigma3[ok], sigma1[ok])
+    except ValueError:
         return np.nan, np.nan, np.nan
-    slope, intercept = np.polyfit(s, t, 1)
-    if not -1.0 < slope < 1.0:
-        return np.nan, np.nan, np.nan
-    phi = np.arcsin(slope)
-    residual = t - (slope * s + intercept)
-    total = np.sum((t - t.mean()) ** 2)
-    r2 = 1.0 - np.sum(residual**2) / total if total > 0 else np.nan
-    return float(intercept / np.cos(phi)), float(np.degrees(phi)), float(r2)
+    return mc.cohesion, mc.friction_angle, mc.r_squared
 
 
 def _var(dims, values, units: str, long_name: str, **attrs) -> xr.Variable:
@@ -161,8 +159,8 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
     rows = table.to_dict("records")
     n, nc = len(rows), len(confining)
     roles = list(run_files(".", confining, biaxial_states, cbr_states))
-    files = {r: run_files(runs_dir / run_id(row), confining, biaxial_states, cbr_states)
-             for r, row in enumerate(rows)}
+    files = {r: run_files(runs_dir / run_id(row), confining, biaxial_states, cbr_states,
+                          clumped(row)) for r, row in enumerate(rows)}
 
     def nan(*shape):
         return np.full(shape, np.nan)
@@ -178,7 +176,6 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
     cbr_porosity, particles, n_clumps = nan(n), nan(n), nan(n)
     clumps = {k: nan(n) for k in CLUMP_ATTRS}
     biax = {k: nan(n, nc) for k in BIAXIAL_ATTRS}
-    biax_sigma1, biax_sigma3 = nan(n, nc), nan(n, nc)
     meso = {k: nan(n, nc, len(biaxial_states)) for k in STATE_ATTRS}
     cbr_meso = {k: nan(n, len(cbr_states)) for k in STATE_ATTRS}
     cbr = {k: nan(n) for k in CBR_ATTRS}
@@ -188,6 +185,8 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
 
     for r in range(n):
         for k, role in enumerate(roles):
+            if role not in files[r]:  # no clumps in this run
+                continue
             path = files[r][role]
             ds = _open(path)
             read.append(path)
@@ -238,10 +237,6 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
                     for key in BIAXIAL_CURVES:
                         if key in ds:
                             curves[key][r, i] = _interp(x, ds[key].values, strain)
-                    if {"sigma1", "sigma3", "deviator_stress"} <= set(ds.variables):
-                        peak = int(np.nanargmax(ds["deviator_stress"].values))
-                        biax_sigma1[r, i] = float(ds["sigma1"].values[peak])
-                        biax_sigma3[r, i] = float(ds["sigma3"].values[peak])
             for j, s in enumerate(biaxial_states):
                 if (ds := got[f"analyze_biaxial_{label}_{s}"]) is not None:
                     for key in STATE_ATTRS:
@@ -261,7 +256,8 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
                 for key in STATE_ATTRS:
                     cbr_meso[key][r, j] = _attr(ds, key)
 
-    mc = np.array([mohr_coulomb(biax_sigma1[r], biax_sigma3[r]) for r in range(n)]).reshape(n, 3)
+    mc = {state: np.array([_envelope(biax[f"{state}_sigma3"][r], biax[f"{state}_sigma1"][r])
+                           for r in range(n)]).reshape(n, 3) for state in ("peak", "residual")}
     R, RC, RCS = ("run",), ("run", "confining"), ("run", "confining", "biaxial_state")
     out = xr.Dataset(coords={
         "run": _var(R, np.arange(n), "1", "run (row of the study table)"),
@@ -314,12 +310,13 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
     out["clumps"] = _var(R, n_clumps, "1", "coarse aggregates (clumps) in the biaxial sample")
     for key, (units, meaning) in BIAXIAL_ATTRS.items():
         out[key] = _var(RC, biax[key], units, meaning)
-    out["peak_sigma1"] = _var(RC, biax_sigma1, "Pa", "major principal stress at the peak")
-    out["peak_sigma3"] = _var(RC, biax_sigma3, "Pa", "minor principal stress at the peak")
-    out["mc_cohesion"] = _var(R, mc[:, 0], "Pa", "Mohr-Coulomb cohesion c (peak states)")
-    out["mc_friction_angle"] = _var(R, mc[:, 1], "degree",
-                                    "Mohr-Coulomb friction angle phi (peak states)")
-    out["mc_r2"] = _var(R, mc[:, 2], "1", "R^2 of the Mohr-Coulomb fit")
+    for state, prefix in (("peak", "mc"), ("residual", "mc_residual")):
+        out[f"{prefix}_cohesion"] = _var(R, mc[state][:, 0], "Pa",
+                                         f"Mohr-Coulomb cohesion c ({state} states)")
+        out[f"{prefix}_friction_angle"] = _var(R, mc[state][:, 1], "degree",
+                                               f"Mohr-Coulomb friction angle phi ({state} states)")
+        out[f"{prefix}_r2"] = _var(R, mc[state][:, 2], "1",
+                                   f"R^2 of the Mohr-Coulomb fit ({state}; NaN for 2 tests)")
     for key, (units, meaning) in STATE_ATTRS.items():
         out[key] = _var(RCS, meso[key], units, f"{meaning}, at a saved biaxial state")
         out[f"cbr_{key}"] = _var(("run", "cbr_state"), cbr_meso[key], units,

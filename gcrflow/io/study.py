@@ -4,7 +4,8 @@ A study is a table ``params/study_<name>.tsv`` with one row per run. The swept c
 :data:`SWEPT` (``base_diameter`` m, ``bs_ratio``, ``friction``, ``replicate``); any other column
 is a dotted config key (``biaxial.max_strain``, say) set for that row's stages, or a key
 scoped to one specimen geometry (``cbr:sample.width``: only the CBR sample's stages). Each row
-is one run: a biaxial sample and a CBR sample prepared and clumped, one biaxial test per
+is one run: a biaxial sample and a CBR sample prepared and clumped (``bs_ratio`` 0: no coarse
+aggregates, the tests run on the dense base disks, as the paper's size sweep), one biaxial test per
 confinement of ``study.confining``, one CBR test, and the meso-analysis of the saved states. The
 Snakefile, the merge and the tests all take the run's file names from :func:`run_files`, so
 they cannot drift.
@@ -33,6 +34,8 @@ __all__ = [
     "run_seed",
     "run_overrides",
     "run_files",
+    "clumped",
+    "sample_role",
     "confining_label",
 ]
 
@@ -75,11 +78,13 @@ def load_study(path: str | os.PathLike) -> pd.DataFrame:
     for column in SWEPT:
         values = pd.to_numeric(table[column], errors="coerce")
         for row, (raw, value) in enumerate(zip(table[column], values, strict=True)):
-            ok = pd.notna(value) and value >= 0 and (column == "replicate" or value > 0)
+            ok = pd.notna(value) and value >= 0 and (column in ("replicate", "bs_ratio")
+                                                      or value > 0)
             if column == "replicate":
                 ok = ok and float(value) == int(value)
             if not ok:
-                what = "an integer >= 0" if column == "replicate" else "a number > 0"
+                what = {"replicate": "an integer >= 0",
+                        "bs_ratio": "a number >= 0 (0: no clumps)"}.get(column, "a number > 0")
                 raise StudyError(f"{path}: row {row + 1}, column {column!r}: {raw!r} is not "
                                  f"{what}")
         table[column] = values.astype("int64" if column == "replicate" else "float64")
@@ -113,7 +118,8 @@ def run_overrides(study_seed: int, row: Mapping, geometry: str | None = None) ->
     """The ``--set KEY=VALUE`` items of a run's stages on the ``geometry`` specimen: its swept
     config keys, its extra columns (those scoped to another geometry left out) and its
     derived seed (and ``sample.geometry`` when a geometry is given)."""
-    items = [f"{key}={_value(row[col])}" for col, key in CONFIG_KEYS.items()]
+    items = [f"{key}={_value(row[col])}" for col, key in CONFIG_KEYS.items()
+             if col != "bs_ratio" or clumped(row)]
     if geometry is not None:
         items.append(f"sample.geometry={geometry}")
     for col, v in row.items():
@@ -130,21 +136,33 @@ def confining_label(confining: float) -> str:
     return str(int(value)) if value == int(value) else repr(value)
 
 
+def clumped(row: Mapping) -> bool:
+    """Whether the run's samples get coarse aggregates (``bs_ratio`` > 0)."""
+    return float(row["bs_ratio"]) > 0
+
+
+def sample_role(geometry: str, with_clumps: bool) -> str:
+    """The file a run's test on ``geometry`` reads: ``clumps_<g>``, or ``prepare_<g>``
+    without clumps."""
+    return f"{'clumps' if with_clumps else 'prepare'}_{geometry}"
+
+
 def run_files(run_dir: str | os.PathLike, confining: list[float],
-              biaxial_states: list[str], cbr_states: list[str]) -> dict[str, Path]:
+              biaxial_states: list[str], cbr_states: list[str],
+              with_clumps: bool = True) -> dict[str, Path]:
     """Every file of one run, by role: ``prepare_biaxial``, ``clumps_biaxial``,
     ``biaxial_<C>``, ``biaxial_<C>_state_<s>``, ``analyze_biaxial_<C>_<s>``, ``prepare_cbr``,
     ``clumps_cbr``, ``cbr``, ``cbr_state_<s>``, ``analyze_cbr_<s>`` (``<C>`` the confinement
-    label in Pa). Each is ``run_dir/<role>.nc``; saved states follow
-    :func:`gcrflow.io.stage.extra_path`."""
+    label in Pa; no ``clumps_*`` without clumps). Each is ``run_dir/<role>.nc``; saved states
+    follow :func:`gcrflow.io.stage.extra_path`."""
     run_dir = Path(run_dir)
-    roles = ["prepare_biaxial", "clumps_biaxial"]
+    roles = ["prepare_biaxial", "clumps_biaxial"] if with_clumps else ["prepare_biaxial"]
     for c in confining:
         label = confining_label(c)
         roles.append(f"biaxial_{label}")
         roles += [f"biaxial_{label}_state_{s}" for s in biaxial_states]
         roles += [f"analyze_biaxial_{label}_{s}" for s in biaxial_states]
-    roles += ["prepare_cbr", "clumps_cbr", "cbr"]
+    roles += ["prepare_cbr", "clumps_cbr", "cbr"] if with_clumps else ["prepare_cbr", "cbr"]
     roles += [f"cbr_state_{s}" for s in cbr_states]
     roles += [f"analyze_cbr_{s}" for s in cbr_states]
     return {role: run_dir / f"{role}.nc" for role in roles}

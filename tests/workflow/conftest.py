@@ -35,6 +35,6 @@ def study_dir(tmp_path, tiny):
     rows = load_study(table).to_dict("records")
     for k, row in enumerate(rows):
         synthetic.write_run(tmp_path / "runs" / run_id(row), state, analysis,
-                            [1e5, 2e5], ["peak"], [], phi=30.0 + 3 * k,
+                            [1e5, 2e5], ["peak"], ["2.54mm"], phi=30.0 + 3 * k,
                             fail="biaxial_200000" if k == 3 else None)
     return tmp_path

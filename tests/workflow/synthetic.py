@@ -46,7 +46,10 @@ def biaxial_dataset(confining: float, phi_peak: float, n: int = 60) -> xr.Datase
     ds.attrs.update({"peak_deviator_stress": float(q[peak]),
                      "peak_friction_angle": float(ds.mobilized_friction_angle[peak]),
                      "residual_friction_angle": float(ds.mobilized_friction_angle[-5:].mean()),
-                     "peak_axial_strain": float(strain[peak])})
+                     "peak_axial_strain": float(strain[peak]),
+                     "peak_sigma1": float(sigma1[peak]), "peak_sigma3": float(sigma3[peak]),
+                     "residual_sigma1": float(sigma1[-5:].mean()),
+                     "residual_sigma3": float(sigma3[-5:].mean())})
     return ds
 
 

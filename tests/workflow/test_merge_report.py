@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from gcrflow import cli
 from gcrflow.io.provenance import PROVENANCE_KEYS
 from gcrflow.io.study import StudyError, load_study, run_overrides, run_seed
 
+ROOT = Path(__file__).resolve().parents[2]
 CONFINING = "study.confining=[100000,200000]"
 
 
@@ -60,7 +62,11 @@ def test_merge_dimensions_values_status_provenance(study_dir, tiny):
     # Mohr-Coulomb through the synthetic peaks: tan-phi slope, near-zero cohesion
     assert np.isfinite(ds.mc_friction_angle.values[:3]).all()
     assert np.isnan(ds.mc_friction_angle.values[3])  # one peak left: no fit
-    assert ds.mc_r2.values[0] == pytest.approx(1.0, abs=1e-6)
+    assert np.isnan(ds.mc_r2.values[0])  # two confinements: a line through two points
+    s = np.sin(np.radians(ds.mc_friction_angle.values[0]))
+    q, s3 = ds.peak_deviator_stress.values[0], ds.peak_sigma3.values[0]
+    np.testing.assert_allclose(q / 2, ds.mc_cohesion.values[0] * np.sqrt(1 - s**2)
+                               + (s3 + q / 2) * s, rtol=1e-9)
     # per-file provenance along run, global provenance of the merge
     assert ds.file_git_commit.values[0, 0] == state.attrs["git_commit"]
     assert (ds.wall_time_s.sel(file="prepare_biaxial").values
@@ -225,3 +231,39 @@ def test_crate_is_a_workflow_run_crate(study_dir, tmp_path):
     assert {"numba", "xarray", "gcrflow", "snakemake"} <= names
     assert (out / "study.nc").is_file() and (out / "rules").is_dir()
 
+
+
+def test_report_in_headless_chromium(study_dir, tiny, tmp_path):
+    from browser import check_report
+
+    _merge(study_dir)
+    _, _, state_path = tiny
+    out = tmp_path / "study.html"
+    assert cli.main(["-q", "report", str(study_dir / "study.nc"), "--states", str(state_path),
+                     "--out", str(out)]) == 0
+    check = check_report(out, tmp_path, "report_synthetic_study")
+    assert check["images"] >= 7 and check["broken"] == []
+    assert check["console"] == []
+    assert check["height"] > 2000  # every section laid out
+
+
+def test_explore_notebook_runs_on_a_study(study_dir, tmp_path, monkeypatch):
+    """Every code cell of reports/explore.ipynb, in order, on a merged study."""
+    import matplotlib
+    import nbformat
+
+    matplotlib.use("Agg")
+    _merge(study_dir)
+    lab = tmp_path / "lab.csv"
+    lab.write_text("quantity,value,tolerance,kind,units,material,source\n"
+                   "peak_friction_angle,35,5,point,degree,gravel,Test source\n")
+    monkeypatch.setenv("GCRFLOW_STUDY", str(study_dir / "study.nc"))
+    monkeypatch.setenv("GCRFLOW_LAB", str(lab))
+    nb = nbformat.read(ROOT / "reports" / "explore.ipynb", as_version=4)
+    scope: dict = {}
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            exec(compile(cell.source, "explore.ipynb", "exec"), scope)  # noqa: S102
+    assert scope["runs"].shape[0] == 4 and scope["runs"].status.tolist() == [0, 0, 0, 1]
+    assert sorted(set(scope["summary"].index.get_level_values("base_diameter"))) == [0.003, 0.006]
+    assert scope["agreement"].predicted.notna().all()
