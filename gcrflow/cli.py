@@ -704,12 +704,12 @@ def cmd_merge(args, argv) -> int:
 
 
 def cmd_report(args, argv) -> int:
-    import shutil
-    import tempfile
+    import contextlib
 
     import xarray as xr
 
-    from gcrflow.io.atomic import write_bytes, write_text
+    from gcrflow.io.atomic import atomic_path
+    from gcrflow.io.directory import atomic_dir
     from gcrflow.report.study import load_lab_table, study_report
 
     study_path = _existing_file(args.study, "study dataset")
@@ -721,24 +721,17 @@ def cmd_report(args, argv) -> int:
                                   benchmarks=args.benchmarks, report_run=args.run)
     except (OSError, ValueError, KeyError) as exc:
         raise CLIError(f"report: {exc}") from None
-    tmp_dir = None
-    if args.figures is not None:
-        if not args.figures.parent.is_dir():
-            raise CLIError(f"--figures {args.figures}: directory {str(args.figures.parent)!r} "
-                           "does not exist")
-        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{args.figures.name}.",
-                                        dir=args.figures.parent))
-        for name, png in report.figures.items():
-            write_bytes(tmp_dir / f"{name}.png", png)
-    try:
-        write_text(args.out, report.html)
+    try:  # the page and the figures together, all or nothing
+        with contextlib.ExitStack() as stack:
+            if args.figures is not None:
+                figures = stack.enter_context(atomic_dir(args.figures))
+                for name, png in report.figures.items():
+                    (figures / f"{name}.png").write_bytes(png)
+            stack.enter_context(atomic_path(args.out)).write_text(report.html,
+                                                                  encoding="utf-8")
     except OSError as exc:
-        if tmp_dir is not None:
-            shutil.rmtree(tmp_dir, ignore_errors=True)
-        raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
-    if tmp_dir is not None:
-        shutil.rmtree(args.figures, ignore_errors=True)
-        os.replace(tmp_dir, args.figures)
+        what = exc.filename if exc.filename else args.out
+        raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
     log.info("wrote %s (%d figures, %.0f kB)", args.out, len(report.figures),
              len(report.html) / 1e3)
     return EXIT_OK

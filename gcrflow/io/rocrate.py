@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import xarray as xr
@@ -31,11 +29,13 @@ _ROOT = Path(__file__).resolve().parents[2]
 def write_crate(out: str | os.PathLike, *, config: str | os.PathLike,
                 table: str | os.PathLike, study: str | os.PathLike,
                 report: str | os.PathLike, workflow_dir: str | os.PathLike | None = None) -> Path:
-    """Write the crate of a study run to the directory ``out`` (replaced whole, atomically by
-    a rename of a temporary sibling) and return the path of its metadata file."""
+    """Write the crate of a study run to the directory ``out`` (replaced whole:
+    :func:`gcrflow.io.directory.atomic_dir`) and return the path of its metadata file."""
     from rocrate.model.contextentity import ContextEntity
     from rocrate.model.softwareapplication import SoftwareApplication
     from rocrate.rocrate import ROCrate
+
+    from gcrflow.io.directory import atomic_dir
 
     out = Path(out)
     if not out.parent.is_dir():
@@ -97,15 +97,6 @@ def write_crate(out: str | os.PathLike, *, config: str | os.PathLike,
     for sw in software:
         wf.append_to("softwareRequirements", sw)
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with atomic_dir(out) as tmp:
         crate.write(tmp)
-        old = out.with_name(f".{out.name}.old")
-        if out.exists():
-            os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out / "ro-crate-metadata.json"

@@ -151,10 +151,11 @@ def test_report_refuses_lab_row_without_source(study_dir, tmp_path):
     _merge(study_dir)
     lab = tmp_path / "lab.csv"
     lab.write_text("quantity,value,tolerance,kind,units,material,source\ncbr,80,,min,%,x,\n")
-    out = tmp_path / "r.html"
+    out, figs = tmp_path / "r.html", tmp_path / "figs"
     assert cli.main(["-q", "report", str(study_dir / "study.nc"), "--lab", str(lab),
-                     "--out", str(out)]) == 2
-    assert not out.exists()
+                     "--figures", str(figs), "--out", str(out)]) == 2
+    assert not out.exists() and not figs.exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
 def test_guard_records_failure_and_upstream(tmp_path, tiny):
