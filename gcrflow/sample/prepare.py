@@ -35,15 +35,18 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import xarray as xr
 
+from gcrflow.analysis.forces import unbalanced_force_ratio
 from gcrflow.engine import run
 from gcrflow.engine.state import Material, Scene, Walls
+from gcrflow.io.checkpoint import Checkpoint
+from gcrflow.io.progress import Progress
 
-__all__ = ["PrepareError", "prepare", "requested_diameters", "wall_stresses"]
+__all__ = ["PrepareError", "PrepareLoop", "prepare", "requested_diameters", "wall_stresses"]
 
 log = logging.getLogger("gcrflow")
 
@@ -65,15 +68,23 @@ class PrepareError(ValueError):
 
 def requested_diameters(config: dict) -> np.ndarray:
     """The diameters the sample is built from (before the common scale factor), drawn from
-    ``seed``: uniform in ``d (1 +- p)``, as many as fill ``1 - target_porosity`` of the
-    specimen. The prepared radii are these / 2 times one common factor (``radius_scale``)."""
+    ``seed``: uniform in ``d (1 +- p)`` or bidisperse (``sample.distribution``), as many as fill
+    ``1 - target_porosity`` of the specimen. The prepared radii are these / 2 times one common
+    factor (``radius_scale``)."""
     s, p = config["sample"], config["prep"]
     d, poly = float(s["base_diameter"]), float(s["polydispersity"])
     area = float(s["width"]) * float(s["height"])
     fraction = 1.0 - float(p["target_porosity"])
+    rng = np.random.default_rng(int(config["seed"]))
+    if s.get("distribution", "uniform") == "bidisperse":
+        ratio = float(s["size_ratio"])
+        small = 2.0 * d / (1.0 + ratio)  # number mean of small and large is d
+        mean_area = math.pi * (small / 2) ** 2 * (1.0 + ratio**2) / 2.0
+        n = max(2, 2 * int(round(0.5 * fraction * area / mean_area)))
+        sizes = np.repeat([small, ratio * small], n // 2)
+        return sizes[rng.permutation(n)]
     mean_area = math.pi * (d / 2) ** 2 * (1.0 + poly**2 / 3.0)
     n = max(2, int(round(fraction * area / mean_area)))
-    rng = np.random.default_rng(int(config["seed"]))
     return d * (1.0 + poly * rng.uniform(-1.0, 1.0, n))
 
 
@@ -113,6 +124,23 @@ def _place(radius: np.ndarray, width: float, height: float, rng, max_tries: int 
             raise PrepareError(f"random placement failed after {max_tries} tries for disk "
                                f"{k}: lower prep.initial_fraction")
     return pos
+
+
+def _check_sizes(config: dict) -> None:
+    """Refuse a specimen that cannot hold its largest disk a few times over."""
+    s = config["sample"]
+    d = float(s["base_diameter"])
+    if s.get("distribution", "uniform") == "bidisperse":
+        ratio = float(s["size_ratio"])
+        largest = 2.0 * d * ratio / (1.0 + ratio)
+    else:
+        largest = d * (1.0 + float(s["polydispersity"]))
+    side = min(float(s["width"]), float(s["height"]))
+    if 3.0 * largest > side:
+        raise PrepareError(
+            f"sample.base_diameter = {d:g} m is too large for the {float(s['width']):g} m x "
+            f"{float(s['height']):g} m specimen (sample.width, sample.height): its largest disk "
+            f"({largest:.4g} m) must fit at least 3 times across the smaller side")
 
 
 def _box_walls(width: float, height: float) -> Walls:
@@ -160,10 +188,33 @@ def _state_attrs(result, width: float, height: float) -> dict:
     }
 
 
-def prepare(config: dict, *, command: str | None = None, sources=()) -> xr.Dataset:
+@dataclass
+class PrepareLoop:
+    """The state of the cycle loop besides the scene and the series: what a checkpoint saves
+    and a resumed run continues from (``gcrflow.io.checkpoint``)."""
+
+    cycle: int = 0  # cycles done
+    steps: int = 0  # engine steps done
+    phase: str = "grow"  # "grow" (radius expansion) or "friction" (friction decrease)
+    relax: int = 0  # chunks run in the current friction step
+    lowest: float = 1.0  # lowest porosity reached
+    jammed: bool = False  # the stress has reached the target once: growth by the controller
+    boost: float = 0.0  # growth step while the stress stays below the target (doubles per cycle)
+    friction: float = 0.0  # inter-particle friction of the next cycle
+    scale: float = 1.0  # common radius factor applied so far
+    porosity: float = math.nan  # of the last cycle
+    stress: float = math.nan  # of the last cycle, Pa
+
+
+def prepare(config: dict, *, command: str | None = None, sources=(),
+            checkpoint=None) -> xr.Dataset:
     """The prepared sample of ``config`` (resolved, e.g. by :func:`gcrflow.config.load_config`)
     as a scene dataset with the stage's attributes, time series and provenance. ``sources``
-    (input file paths, recorded in provenance) is empty: the stage reads no file."""
+    (input file paths, recorded in provenance) is empty: the stage reads no file.
+    ``checkpoint`` (a path, ``gcrflow prepare`` passes ``OUT.checkpoint.nc``): save the
+    progress there every ``checkpoint.interval_s`` and resume from it if it exists (the
+    result is bit-identical to an uninterrupted run); the caller removes it once the output
+    is written."""
     from gcrflow.io.provenance import provenance_attrs
     from gcrflow.io.scene import scene_to_dataset
 
@@ -176,89 +227,121 @@ def prepare(config: dict, *, command: str | None = None, sources=()) -> xr.Datas
     tol = float(p["stress_tolerance"])
     kn = float(c["kn"])
     cap, gain = float(p["growth_rate"]), float(p["gain"])
+    gas_cap = max(cap, float(p["gas_growth_rate"]))
+    gas_fraction = float(p["gas_fraction"])
     chunk, dt_factor = int(p["chunk_steps"]), float(p["dt_factor"])
     quench = bool(p["quench"])
 
-    diameters = requested_diameters(config)
-    base_radius = diameters / 2.0
     fraction = 1.0 - target_porosity
-    scale = math.sqrt(float(p["initial_fraction"]) * fraction * area
-                      / (math.pi * np.sum(base_radius**2)))
-    rng = np.random.default_rng([int(config["seed"]), 1])
-    radius = base_radius * scale
-    pos = _place(radius, width, height, rng)
-    friction = float(p["initial_friction"])
-    material = Material(kn=kn, ks=float(c["ks"]), friction=friction,
-                        density=float(c["density"]), wall_friction=0.0,
-                        local_damping=float(p["local_damping"]))
-    scene = Scene.from_arrays(pos[:, 0], pos[:, 1], radius, material, (0.0, width, 0.0, height),
-                              walls=_box_walls(width, height))
+    _check_sizes(config)
+    ckpt = Checkpoint.for_stage("prepare", config, sources, path=checkpoint)
+    saved = ckpt.load()
+    if saved is None:
+        diameters = requested_diameters(config)
+        base_radius = diameters / 2.0
+        scale = math.sqrt(float(p["initial_fraction"]) * fraction * area
+                          / (math.pi * np.sum(base_radius**2)))
+        rng = np.random.default_rng([int(config["seed"]), 1])
+        radius = base_radius * scale
+        pos = _place(radius, width, height, rng)
+        friction = float(p["initial_friction"])
+        material = Material(kn=kn, ks=float(c["ks"]), friction=friction,
+                            density=float(c["density"]), wall_friction=0.0,
+                            local_damping=float(p["local_damping"]))
+        scene = Scene.from_arrays(pos[:, 0], pos[:, 1], radius, material,
+                                  (0.0, width, 0.0, height), walls=_box_walls(width, height))
+        st = PrepareLoop(friction=friction, scale=scale)
+    else:
+        scene, st = saved.scene, PrepareLoop(**saved.state)
     log.info("prepare: %d disks (d = %.4g m +- %.0f %%) in %.4g m x %.4g m, target %.4g Pa, "
              "porosity %.4g", scene.count, s["base_diameter"], 100 * s["polydispersity"],
              width, height, target_stress, target_porosity)
 
     series: dict[str, list[float]] = {"porosity": [], "stress": [], "friction": [],
-                                      "growth": []}
-    steps = 0
-    phase = "grow"
-    relax = 0  # chunks run in the current friction step
-    lowest = 1.0
-    last_log = time.perf_counter()
+                                      "growth": [], "unbalanced": []}
+    if saved is not None:
+        series = {key: list(saved.series.get(key, [])) for key in series}
+    unbalanced_tol = float(p["unbalanced_tolerance"])
+    # progress: the porosity reduced so far against the reduction asked for
+    initial_porosity = 1.0 - float(p["initial_fraction"]) * fraction
+    progress = Progress("prepare", initial_porosity - target_porosity,
+                        interval_s=float(p["log_interval"]))
     result = None
-    for cycle in range(int(p["max_cycles"])):
+    for cycle in range(st.cycle, int(p["max_cycles"])):
         result = run(scene, chunk, dt_factor=dt_factor)
-        steps += chunk
+        st.steps += chunk
         scene = result.scene
-        if quench and phase == "grow":  # growth collisions would otherwise heat a gas of free disks
+        if quench and not st.jammed:  # growth collisions would otherwise heat a gas of disks
             scene.vel[:] = 0.0
             scene.omega[:] = 0.0
         stress = float(wall_stresses(result).mean())
         porosity = 1.0 - math.pi * float(np.sum(scene.radius**2)) / area
-        lowest = min(lowest, porosity)
+        # a gas's collisions right after a big growth step read as stress too: not a jam
+        st.jammed = st.jammed or (stress >= target_stress and 1.0 - porosity >= gas_fraction)
+        ct = result.contacts
+        unbalanced = unbalanced_force_ratio(ct.i, ct.j, ct.fn, ct.ft, ct.nx, ct.ny, scene.count)
+        st.lowest = min(st.lowest, porosity)
         at_stress = abs(stress - target_stress) <= tol * target_stress
+        # the sample is done only in quasi-static equilibrium: a stress read in a transient
+        # (a packing still rearranging) is lost on relaxation
+        settled = at_stress and unbalanced <= unbalanced_tol
         done = False
-        if phase == "grow" and at_stress:
-            phase, relax = "friction", 0
-        elif phase == "friction":
-            relax += 1
-        if phase == "friction" and (at_stress or relax >= int(p["relax_chunks"])):
-            if at_stress and porosity <= target_porosity:
-                done = True
-            else:  # next friction step
-                friction *= float(p["friction_factor"])
-                if friction < float(p["min_friction"]):
-                    raise PrepareError(
-                        f"prep.target_porosity = {target_porosity:g} is out of reach: the "
-                        f"lowest porosity reached is {lowest:.4f} with the friction lowered to "
-                        f"{friction / float(p['friction_factor']):.3g} (prep.min_friction = "
-                        f"{p['min_friction']:g}); frictionless disks pack no denser")
-                scene.material = replace(scene.material, friction=friction)
-                relax = 0
+        if st.phase == "grow" and at_stress:
+            st.phase, st.relax = "friction", 0
+        elif st.phase == "friction":
+            st.relax += 1
+        if st.phase == "friction" and porosity <= target_porosity:
+            done = settled  # else relax at this friction, the radii holding the stress
+        elif st.phase == "friction" and (at_stress or st.relax >= int(p["relax_chunks"])):
+            # next friction step
+            st.friction *= float(p["friction_factor"])
+            if st.friction < float(p["min_friction"]):
+                raise PrepareError(
+                    f"prep.target_porosity = {target_porosity:g} is out of reach: the "
+                    f"lowest porosity reached is {st.lowest:.4f} with the friction lowered "
+                    f"to {st.friction / float(p['friction_factor']):.3g} (prep.min_friction "
+                    f"= {p['min_friction']:g}); frictionless disks pack no denser")
+            scene.material = replace(scene.material, friction=st.friction)
+            st.relax = 0
         growth = 0.0
         if not done:
+            # proportional control on the jammed response ds = 2 kn g (2D) ...
             growth = gain * (target_stress - stress) / (2.0 * kn)
-            if stress < target_stress:
-                growth = max(growth, cap * (1.0 - stress / target_stress))
-            growth = float(np.clip(growth, -cap, cap))
+            if not st.jammed:  # ... the gas phase: the stiffness-based step would take forever
+                fraction_now = 1.0 - porosity
+                if fraction_now < gas_fraction:  # far from any jamming: big steps, up to it
+                    growth = min(gas_cap, math.sqrt(gas_fraction / fraction_now) - 1.0)
+                else:  # near jamming: small steps, so the jamming overshoot stays small
+                    growth = max(growth, cap * (1.0 - stress / target_stress))
+            elif stress < (1.0 - tol) * target_stress:
+                # ... an unjammed (rearranging) packing barely responds: the step doubles each
+                # cycle the stress stays low, so it re-jams in a few cycles, not thousands
+                st.boost = max(2.0 * st.boost, growth)
+                growth = st.boost
+            else:
+                st.boost = 0.0
+            growth = float(np.clip(growth, -cap, gas_cap if not st.jammed else cap))
             scene.radius = scene.radius * (1.0 + growth)
-            scale *= 1.0 + growth
-        for key, value in (("porosity", porosity), ("stress", stress), ("friction", friction),
-                           ("growth", growth)):
+            st.scale *= 1.0 + growth
+        for key, value in (("porosity", porosity), ("stress", stress), ("friction", st.friction),
+                           ("growth", growth), ("unbalanced", unbalanced)):
             series[key].append(value)
-        now = time.perf_counter()
-        if done or now - last_log >= float(p["log_interval"]):
-            last_log = now
-            log.info("prepare: cycle %d (%s), porosity %.4f (target %.4f), stress %.4g Pa "
-                     "(target %.4g), friction %.3g", cycle + 1, phase, porosity,
-                     target_porosity, stress, target_stress, friction)
+        st.cycle, st.porosity, st.stress = cycle + 1, porosity, stress
+        progress.update(initial_porosity - porosity,
+                        f"cycle {cycle + 1} ({st.phase}), porosity {porosity:.4f} (target "
+                        f"{target_porosity:.4f}), stress {stress:.4g} Pa (target "
+                        f"{target_stress:.4g}), friction {st.friction:.3g}", force=done)
         if done:
             break
+        ckpt.maybe_save(scene, st, series)
     else:
-        raise PrepareError(f"prep.max_cycles = {p['max_cycles']} reached ({phase} phase): "
-                           f"porosity {porosity:.4f} (target {target_porosity:g}), stress "
-                           f"{stress:.4g} Pa (target {target_stress:g})")
+        progress.close()
+        raise PrepareError(f"prep.max_cycles = {p['max_cycles']} reached ({st.phase} phase): "
+                           f"porosity {st.porosity:.4f} (target {target_porosity:g}), stress "
+                           f"{st.stress:.4g} Pa (target {target_stress:g})")
 
-    final_friction = friction
+    progress.close()
+    final_friction = st.friction
     scene.material = Material(
         kn=kn, ks=float(c["ks"]), friction=float(c["friction"]), density=float(c["density"]),
         wall_friction=float(c["wall_friction"]), local_damping=float(c["local_damping"]),
@@ -270,31 +353,32 @@ def prepare(config: dict, *, command: str | None = None, sources=()) -> xr.Datas
     ds.attrs.update(_state_attrs(result, width, height))
     ds.attrs.update({
         "final_friction": float(final_friction),
-        "radius_scale": float(scale),
+        "radius_scale": float(st.scale),
         "prep_cycles": np.int64(len(series["porosity"])),
         "geometry": str(s["geometry"]),
         "width": width,
         "height": height,
     })
-    units = {"porosity": "1", "stress": "Pa", "friction": "1", "growth": "1"}
+    units = {"porosity": "1", "stress": "Pa", "friction": "1", "growth": "1", "unbalanced": "1"}
     meaning = {"porosity": "porosity after the cycle", "stress": "mean wall stress after the "
                "cycle", "friction": "inter-particle friction of the cycle",
-               "growth": "relative radius change applied after the cycle"}
+               "growth": "relative radius change applied after the cycle",
+               "unbalanced": "mean unbalanced force over mean contact force after the cycle"}
     for key, values in series.items():
         ds[f"prep_{key}"] = xr.Variable(("prep_cycle",), np.asarray(values, np.float64),
                                         attrs={"units": units[key], "long_name": meaning[key]})
-    wall_time = time.perf_counter() - started
+    wall_time = ckpt.wall_time_s if saved is not None else time.perf_counter() - started
     ds.attrs.update(provenance_attrs(
         command or "gcrflow.sample.prepare.prepare(config)", config, int(config["seed"]),
         list(sources),
-        wall_time, steps,
+        wall_time, st.steps,
         title=f"gcrflow prepare: isotropic dense {s['geometry']} sample",
         summary=f"{scene.count} disks prepared by radius expansion with friction decrease "
                 f"(Chareyre and Villard 2005) to {target_stress:g} Pa and porosity "
                 f"{ds.attrs['porosity']:.4f} in a {width:g} m x {height:g} m box of 4 walls.",
     ))
     log.info("prepare: done in %.3g s, %d steps: porosity %.4f, stress %.4g Pa, Nc %.3g, "
-             "a %.3g, friction %.3g", wall_time, steps, ds.attrs["porosity"],
+             "a %.3g, friction %.3g", wall_time, st.steps, ds.attrs["porosity"],
              ds.attrs["wall_stress"], ds.attrs["coordination_number"], ds.attrs["fabric_a"],
              final_friction)
     return ds
