@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .neighbors import minimum_image
+
 
 @njit(cache=True, error_model="numpy")
 def _damped(f, v, alpha):
@@ -65,12 +67,12 @@ def drift_free(pos, vel, inv_mass, clump, dt):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def max_displacement(pos, ref_pos, period):
-    """Largest squared travel of any particle since the last neighbour rebuild."""
+    """Largest squared travel of any particle since the last neighbour rebuild (minimum
+    image: a particle wrapped across a periodic side has not travelled a period)."""
     n = pos.shape[0]
     largest = 0.0
     for i in prange(n):
-        dx = pos[i, 0] - ref_pos[i, 0]
-        dy = pos[i, 1] - ref_pos[i, 1]
+        dx, dy = minimum_image(pos[i, 0] - ref_pos[i, 0], pos[i, 1] - ref_pos[i, 1], period)
         largest = max(largest, dx * dx + dy * dy)
     return largest
 

@@ -89,8 +89,17 @@ def elapsed(time0, dt, steps):
 
 
 @njit(cache=True, error_model="numpy")
+def _wrapped(v, vmin, vmax, length):
+    if length > 0.0 and (v < vmin or v >= vmax):
+        return vmin + (v - vmin) % length
+    return v
+
+
+@njit(cache=True, error_model="numpy")
 def wrap_periodic(pos, clumps, period, box):
-    """Bring free disks and clump centres back into a periodic box (members follow)."""
+    """Bring free disks and clump centres that left a periodic box back into it (members
+    follow). Called every step and touching only those outside, so a position is wrapped at
+    the step it crosses, whatever the rebuild schedule (a restarted run stays exact)."""
     if period is None:
         return
     xmin, xmax, ymin, ymax = box
@@ -98,17 +107,13 @@ def wrap_periodic(pos, clumps, period, box):
     for i in range(pos.shape[0]):
         if clumps is not None and clumps[11][i] >= 0:
             continue
-        if lx > 0.0:
-            pos[i, 0] = xmin + (pos[i, 0] - xmin) % lx
-        if ly > 0.0:
-            pos[i, 1] = ymin + (pos[i, 1] - ymin) % ly
+        pos[i, 0] = _wrapped(pos[i, 0], xmin, xmax, lx)
+        pos[i, 1] = _wrapped(pos[i, 1], ymin, ymax, ly)
     if clumps is not None:
         com = clumps[2]
         for c in range(com.shape[0]):
-            if lx > 0.0:
-                com[c, 0] = xmin + (com[c, 0] - xmin) % lx
-            if ly > 0.0:
-                com[c, 1] = ymin + (com[c, 1] - ymin) % ly
+            com[c, 0] = _wrapped(com[c, 0], xmin, xmax, lx)
+            com[c, 1] = _wrapped(com[c, 1], ymin, ymax, ly)
 
 
 @njit(cache=True, error_model="numpy")
@@ -300,6 +305,11 @@ def advance(steps, step0, dt, integrator, resume, force, torque, particles, clum
         g = gravity_power(vel, mass, inv_mass, physics[3]) * dt
         g += _clump_gravity_work(clumps, physics[3], dt)
         drift(particles, clumps, dt)
+        if period is not None:
+            wrap_periodic(pos, clumps, period, box)
+            if clumps is not None:
+                c = clumps
+                place_members(pos, vel, omega, c[2], c[3], c[4], c[5], c[0], c[1], c[10])
         wall_travel = 0.0
         if walls is not None:
             wall_travel = move_walls(walls[0], walls[1], walls[2], wnb[7], dt)
@@ -309,10 +319,6 @@ def advance(steps, step0, dt, integrator, resume, force, torque, particles, clum
             status, bad = guards.check_particles(pos, vel, omega, box, period)
             if status != guards.OK:
                 return status, step, bad, 0.0, nb, wnb, rebuilds
-            wrap_periodic(pos, clumps, period, box)
-            if clumps is not None:
-                c = clumps
-                place_members(pos, vel, omega, c[2], c[3], c[4], c[5], c[0], c[1], c[10])
             nb, wnb = rebuild(particles, clumps, walls, bonds, bond_ends, nb, wnb, geometry)
             rebuilds += 1
             lam = critical_bound(particles, clumps, walls, bonds, nb, wnb, springs, period,

@@ -575,7 +575,7 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
         bonds=bonds, history=history, time=loop.elapsed(float(scene.time), dt, steps),
         step=scene.step + steps,
     )
-    if restart is not None:
+    if restart is not None and (restart.force is not None or restart.clump_com is not None):
         restart.fingerprint = state_fingerprint(new)
         new.restart = restart
     stress = stress_sum / scene.area

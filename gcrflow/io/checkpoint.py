@@ -28,7 +28,9 @@ The file is itself a scene file (``shared/docs/scene-format.md``: ``gcrflow run`
 ``checkpoint_state`` (JSON, floats written exactly), ``checkpoint_series`` (JSON list of the
 series names) and ``checkpoint_wall_time_s`` (wall time spent before the checkpoint, s); each
 series ``name`` is the variable ``checkpoint_series_<name>`` on its own dimension
-``checkpoint_<name>`` (numbers only, stored with their dtype, so every bit survives).
+``checkpoint_<name>`` (numbers only, stored with their dtype, so every bit survives). Extra
+datasets of the stage (engine results of saved states, say: :func:`result_dataset`) are NetCDF
+groups ``extra_<name>`` of the same file, listed in ``checkpoint_extras``.
 """
 
 from __future__ import annotations
@@ -45,10 +47,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import xarray as xr
 
 from gcrflow.engine.state import Scene
 
-__all__ = ["Checkpoint", "CheckpointError", "Saved", "checkpoint_path", "CHECKPOINT_SUFFIX"]
+__all__ = ["Checkpoint", "CheckpointError", "Saved", "checkpoint_path", "result_dataset",
+           "result_from_dataset", "CHECKPOINT_SUFFIX"]
 
 log = logging.getLogger("gcrflow")
 
@@ -76,6 +80,7 @@ class Saved:
     state: dict[str, Any]
     series: dict[str, list]
     wall_time_s: float
+    extras: dict[str, Any] = dataclasses.field(default_factory=dict)  # name -> xr.Dataset
 
 
 def _jsonable(value: Any) -> Any:
@@ -165,6 +170,7 @@ class Checkpoint:
             series = {name: ds[f"checkpoint_series_{name}"].values.tolist()
                       for name in json.loads(ds.attrs["checkpoint_series"])}
             before = float(ds.attrs.get("checkpoint_wall_time_s", 0.0))
+            extra_names = json.loads(ds.attrs.get("checkpoint_extras", "[]"))
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{self.path}: not a gcrflow checkpoint (attribute {exc}); "
                                   f"{hint}") from None
@@ -181,18 +187,29 @@ class Checkpoint:
             raise CheckpointError(f"checkpoint {exc}; {hint}") from None
         if not isinstance(state, dict):
             raise CheckpointError(f"{self.path}: checkpoint state is not a mapping; {hint}")
+        extras = {}
+        for name in extra_names:
+            try:
+                with xr.open_dataset(self.path, group=f"extra_{name}", engine="netcdf4",
+                                     decode_times=False, decode_timedelta=False) as g:
+                    extras[name] = g.load()
+            except Exception as exc:  # a group that does not read: the file is damaged
+                raise CheckpointError(f"{self.path}: group 'extra_{name}' cannot be read "
+                                      f"({exc}); {hint}") from None
         self._before = before if math.isfinite(before) else 0.0
         log.info("resuming from checkpoint %s (step %d, %.3g s of wall time before)",
                  self.path, scene.step, self._before)
-        return Saved(scene, state, series, self._before)
+        return Saved(scene, state, series, self._before, extras)
 
     def due(self) -> bool:
         """Whether ``interval_s`` of wall time passed since the last save (or the start)."""
         return self.enabled and time.monotonic() - self._last >= self.interval_s
 
-    def save(self, scene: Scene, state: Any, series: Mapping[str, Sequence]) -> None:
+    def save(self, scene: Scene, state: Any, series: Mapping[str, Sequence],
+             extras: Mapping[str, Any] | None = None) -> None:
         """Write the checkpoint now, atomically: ``state`` a dataclass (or a mapping) of
-        JSON-able values, ``series`` name -> list of values recorded so far."""
+        JSON-able values, ``series`` name -> list of values recorded so far, ``extras`` name
+        -> ``xarray.Dataset`` (e.g. :func:`result_dataset` of a saved state)."""
         if not self.enabled:
             return
         from gcrflow.io.scene import scene_to_dataset, write_dataset
@@ -212,17 +229,20 @@ class Checkpoint:
             "checkpoint_series": _dumps(list(series)),
             "checkpoint_wall_time_s": float(self.wall_time_s),
             "checkpoint_created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "checkpoint_extras": _dumps(list(extras or {})),
         })
-        write_dataset(ds, self.path)
+        write_dataset(ds, self.path, groups={f"extra_{k}": v for k, v in (extras or {}).items()})
         self._last = time.monotonic()
         self.saves += 1
         log.info("checkpoint %s written (step %d)", self.path, scene.step)
 
-    def maybe_save(self, scene: Scene, state: Any, series: Mapping[str, Sequence]) -> bool:
-        """:meth:`save` if it is :meth:`due`; returns whether it saved."""
+    def maybe_save(self, scene: Scene, state: Any, series: Mapping[str, Sequence],
+                   extras: Mapping[str, Any] | None = None) -> bool:
+        """:meth:`save` if it is :meth:`due`; returns whether it saved. ``extras`` may be a
+        callable returning them (built only when a save is due)."""
         if not self.due():
             return False
-        self.save(scene, state, series)
+        self.save(scene, state, series, extras() if callable(extras) else extras)
         return True
 
     def remove(self) -> None:
@@ -232,6 +252,49 @@ class Checkpoint:
                 self.path.unlink()
             except FileNotFoundError:
                 pass
+
+
+def result_dataset(result) -> xr.Dataset:
+    """An engine ``RunResult`` as a dataset that :func:`result_from_dataset` turns back into
+    the same result, bit for bit (the scene file with its contacts, plus the full stress
+    tensor and the run's counters)."""
+    from gcrflow.io.scene import scene_to_dataset
+
+    ds = scene_to_dataset(result.scene, result)
+    ds.attrs.update({
+        "result_stress": np.asarray(result.stress, np.float64).ravel(),
+        "result_steps": np.int64(result.steps),
+        "result_wall_time_s": float(result.wall_time_s),
+        "result_features": _dumps(result.features),
+    })
+    return ds
+
+
+def result_from_dataset(ds: xr.Dataset, source: str | os.PathLike) -> Any:
+    """The ``RunResult`` of :func:`result_dataset`."""
+    from gcrflow.engine.simulation import Contacts, RunResult
+    from gcrflow.io.scene import dataset_to_scene
+
+    scene = dataset_to_scene(ds, source=source)
+    ints = {"i": "contact_i", "j": "contact_j"}
+    floats = {k: k for k in ("fn", "ft", "nx", "ny", "cx", "cy")}
+    contacts = Contacts(
+        **{k: np.array(ds[v].values, np.int32) for k, v in ints.items()},
+        **{k: np.array(ds[v].values, np.float64) for k, v in floats.items()},
+    )
+    if scene.walls.count:
+        wall_force = np.stack([ds["wall_fx"].values, ds["wall_fy"].values], axis=1)
+    else:
+        wall_force = np.zeros((0, 2))
+    a = ds.attrs
+    return RunResult(
+        scene=scene, contacts=contacts,
+        stress=np.asarray(a["result_stress"], np.float64).reshape(2, 2),
+        wall_force=np.ascontiguousarray(wall_force, np.float64), dt=float(a["dt"]),
+        dt_critical=float(a["dt_critical"]), steps=int(a["result_steps"]),
+        rebuilds=int(a["neighbor_rebuilds"]), wall_time_s=float(a["result_wall_time_s"]),
+        features=json.loads(a["result_features"]),
+    )
 
 
 def _short(value: Any) -> str:

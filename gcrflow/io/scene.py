@@ -679,12 +679,8 @@ def read_scene(path: str | os.PathLike) -> Scene:
     return dataset_to_scene(open_scene_dataset(path), source=path)
 
 
-def write_dataset(ds: xr.Dataset, path: str | os.PathLike, complevel: int = 4) -> None:
-    """Write ``ds`` to ``path`` as NetCDF-4 with zlib compression, atomically.
-
-    Values are stored as they are (no ``_FillValue``, so NaN and every bit survive); the
-    encodings a dataset may carry from the file it was read from are ignored.
-    """
+def _plain(ds: xr.Dataset, complevel: int) -> tuple[xr.Dataset, dict]:
+    """``ds`` without the encodings it may carry from a file, and the encoding to write it."""
     out = ds.copy(deep=False)
     for var in out.variables.values():
         var.encoding = {}
@@ -695,8 +691,24 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, complevel: int = 4) -
         if var.dtype.kind in "biuf" and var.ndim:
             enc.update(zlib=True, complevel=complevel, shuffle=True)
         encoding[name] = enc
+    return out, encoding
+
+
+def write_dataset(ds: xr.Dataset, path: str | os.PathLike, complevel: int = 4,
+                  groups: dict[str, xr.Dataset] | None = None) -> None:
+    """Write ``ds`` to ``path`` as NetCDF-4 with zlib compression, atomically, with each of
+    ``groups`` (name -> dataset) as a NetCDF group of the same file.
+
+    Values are stored as they are (no ``_FillValue``, so NaN and every bit survive); the
+    encodings a dataset may carry from the file it was read from are ignored.
+    """
+    out, encoding = _plain(ds, complevel)
     with atomic_path(path) as tmp:
         out.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+        for name, group in (groups or {}).items():
+            g, genc = _plain(group, complevel)
+            g.to_netcdf(tmp, mode="a", group=name, engine="netcdf4", format="NETCDF4",
+                        encoding=genc)
 
 
 def write_scene(scene: Scene, path: str | os.PathLike, result=None,

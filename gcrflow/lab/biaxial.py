@@ -32,6 +32,7 @@ import numpy as np
 import xarray as xr
 
 from gcrflow.engine import Walls
+from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.stage import StageOutput
 from gcrflow.lab.loading import (
     MESO_META,
@@ -43,6 +44,7 @@ from gcrflow.lab.loading import (
     next_dt,
     prepared_scene,
     quasi_static_rate,
+    resume_loading,
     run_loading,
     series_dataset,
     servo_integrate,
@@ -274,7 +276,7 @@ def _state_attrs(test: BiaxialTest, state: LoadingState, name: str, index: int, 
 
 
 def biaxial(config: dict, sample: xr.Dataset, *, command: str | None = None,
-            sources=()) -> StageOutput:
+            sources=(), checkpoint=None) -> StageOutput:
     """The biaxial test of the prepared ``sample`` under ``config`` (resolved by
     :func:`gcrflow.config.load_config`): a :class:`gcrflow.io.stage.StageOutput` with the
     series dataset (dimension ``step``, datasets.md names) and the saved states
@@ -296,7 +298,9 @@ def biaxial(config: dict, sample: xr.Dataset, *, command: str | None = None,
     box_area = scene.area
     test = BiaxialTest(config, scene, box_area)
     state = LoadingState(scene=scene)
-    run_loading(state, test)
+    ckpt = Checkpoint.for_stage("biaxial", config, sources, path=checkpoint)
+    resume_loading(state, ckpt)
+    run_loading(state, test, ckpt)
 
     attrs = _results(state, test, float(b["residual_window"]))
     attrs["particles"] = np.int64(scene.count)

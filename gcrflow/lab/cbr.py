@@ -32,6 +32,7 @@ import numpy as np
 import xarray as xr
 
 from gcrflow.engine import Walls
+from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.stage import StageOutput
 from gcrflow.lab.loading import (
     MESO_META,
@@ -43,6 +44,7 @@ from gcrflow.lab.loading import (
     next_dt,
     prepared_scene,
     quasi_static_rate,
+    resume_loading,
     run_loading,
     series_dataset,
     servo_integrate,
@@ -277,7 +279,7 @@ class CBRTest(LoadingTest):
 
 
 def cbr(config: dict, sample: xr.Dataset, *, command: str | None = None,
-        sources=()) -> StageOutput:
+        sources=(), checkpoint=None) -> StageOutput:
     """The CBR test of the prepared ``sample`` (``sample.geometry=cbr``) under ``config``:
     the pressure-penetration series (dimension ``step``) with the CBR attributes, and the saved
     states (``state_start``, ``state_2.54mm``, ``state_5.08mm``, ``state_end``)."""
@@ -317,7 +319,9 @@ def cbr(config: dict, sample: xr.Dataset, *, command: str | None = None,
         speed = float(c["speed"])
     test = CBRTest(config, scene, xl, xr, speed)
     state = LoadingState(scene=scene, phase="seat")
-    run_loading(state, test)
+    ckpt = Checkpoint.for_stage("cbr", config, sources, path=checkpoint)
+    resume_loading(state, ckpt)
+    run_loading(state, test, ckpt)
 
     s = {k: np.asarray(v) for k, v in state.series.items()}
     values = cbr_values(s["penetration"], s["piston_pressure"], float(c["slope_window"]))

@@ -30,6 +30,7 @@ __all__ = [
     "loading_chunk",
     "meso_row",
     "prepared_scene",
+    "resume_loading",
     "quasi_static_rate",
     "run_loading",
     "series_dataset",
@@ -249,20 +250,77 @@ def record(state: LoadingState, row: dict[str, float]) -> None:
         state.series.setdefault(key, []).append(float(value))
 
 
-def run_loading(state: LoadingState, test: LoadingTest) -> LoadingState:
+def run_loading(state: LoadingState, test: LoadingTest, checkpoint=None) -> LoadingState:
     """Run :func:`loading_chunk` until the test is done; :class:`LabError` past
-    ``test.max_chunks``. Logs a progress line every ``test.log_interval`` seconds."""
+    ``test.max_chunks``. Logs a progress line every ``test.log_interval`` seconds. With
+    ``checkpoint`` (a :class:`gcrflow.io.checkpoint.Checkpoint`) the state is saved every
+    ``checkpoint.interval_s``; :func:`resume_loading` continues from it."""
     last = time.perf_counter()
     while not state.done:
         if state.chunks >= test.max_chunks:
             raise LabError(f"{test.name}.max_chunks = {test.max_chunks} reached in the "
                            f"{state.phase} phase ({test.progress(state)})")
         loading_chunk(state, test)
+        if checkpoint is not None and not state.done:
+            checkpoint.maybe_save(state.scene, _checkpoint_fields(state), state.series,
+                                  lambda: _checkpoint_results(state))
         now = time.perf_counter()
         if now - last >= test.log_interval or state.done:
             last = now
             log.info("%s: %s", test.name, test.progress(state))
     return state
+
+
+def _checkpoint_fields(state: LoadingState) -> dict:
+    """The JSON part of a checkpoint of ``state``; which results share the scene object (the
+    next chunk's wall settings then reach them too, as in an uninterrupted run)."""
+    r = state.result
+    return {
+        "phase": state.phase, "chunks": state.chunks, "steps": state.steps,
+        "phase_chunk": state.phase_chunk, "marks": dict(state.marks), "done": state.done,
+        "result_is_scene": r is not None and r.scene is state.scene,
+        "saved": {name: [row, res is r, res.scene is state.scene]
+                  for name, (row, res) in state.saved.items()},
+    }
+
+
+def _checkpoint_results(state: LoadingState) -> dict:
+    from gcrflow.io.checkpoint import result_dataset
+
+    out = {} if state.result is None else {"result": result_dataset(state.result)}
+    for name, (_row, res) in state.saved.items():
+        if res is not state.result:
+            out[f"saved_{name}"] = result_dataset(res)
+    return out
+
+
+def resume_loading(state: LoadingState, checkpoint) -> bool:
+    """Continue ``state`` from the checkpoint of ``checkpoint`` if there is one (it raises
+    :class:`gcrflow.io.checkpoint.CheckpointError` for another run's); returns whether it
+    did. The test then ends bit-identical to an uninterrupted run."""
+    from gcrflow.io.checkpoint import result_from_dataset
+
+    saved = checkpoint.load()
+    if saved is None:
+        return False
+    f, src = saved.state, checkpoint.path
+    state.scene = saved.scene
+    state.phase, state.chunks, state.steps = f["phase"], f["chunks"], f["steps"]
+    state.phase_chunk, state.done, state.marks = f["phase_chunk"], f["done"], dict(f["marks"])
+    state.series = {k: list(v) for k, v in saved.series.items()}
+    state.result = None
+    if "result" in saved.extras:
+        state.result = result_from_dataset(saved.extras["result"], src)
+        if f["result_is_scene"]:
+            state.result.scene = state.scene
+    state.saved = {}
+    for name, (row, same_result, same_scene) in f["saved"].items():
+        res = state.result if same_result else result_from_dataset(
+            saved.extras[f"saved_{name}"], src)
+        if same_scene and not same_result:
+            res.scene = state.scene
+        state.saved[name] = (int(row), res)
+    return True
 
 
 # --------------------------------------------------------------------------------------------

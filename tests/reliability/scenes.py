@@ -4,10 +4,16 @@ few dozen disks so that a run of a few hundred steps takes milliseconds once com
 from __future__ import annotations
 
 import numpy as np
+import xarray as xr
 
 from gcrflow.engine.state import Bonds, Material, Scene, Walls
 
 R = 2e-3  # m, base radius
+#: `prepare` on a 12 mm box of about 20 disks grown fast: about 100 cycles, a second or two
+TINY = ["sample.width=0.012", "sample.height=0.012", "sample.base_diameter=0.002",
+        "prep.target_porosity=0.5", "prep.initial_fraction=0.8", "prep.growth_rate=0.01"]
+#: provenance attributes that differ between any two runs of the same command
+VOLATILE = {"created", "date_created", "wall_time_s", "history", "git_commit", "command"}
 
 
 def material(**kw) -> Material:
@@ -78,6 +84,20 @@ def pile(seed: int = 0, cols: int = 8, rows: int = 6, clumps: bool = False,
     return scene
 
 
+def periodic_gas(seed: int = 0, side: int = 8, xmin: float = -0.0137) -> Scene:
+    """Disks on a grid in a box periodic in x and y (its corner off the origin, so that a
+    wrap rounds), moving fast enough to cross the sides many times."""
+    rng = np.random.default_rng(seed)
+    length = side * 2 * R
+    g = xmin + (np.arange(side) + 0.5) * 2 * R
+    x, y = np.meshgrid(g, g)
+    n = side * side
+    return Scene.from_arrays(x.ravel(), y.ravel(), np.full(n, 1.02 * R),
+                             material(gravity_y=0.0), (xmin, xmin + length, xmin, xmin + length),
+                             vx=rng.normal(0, 2, n), vy=rng.normal(0, 2, n),
+                             periodic=(True, True))
+
+
 def scene_bits(scene: Scene) -> dict:
     """Every array and scalar of a scene (restart state included), as bytes."""
     out = {}
@@ -109,3 +129,14 @@ def result_bits(result) -> dict:
 def differences(a: dict, b: dict) -> list[str]:
     """Names whose bits differ (an empty list: bit-identical)."""
     return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+
+
+def same_output(a: xr.Dataset, b: xr.Dataset) -> list[str]:
+    """Names of variables or attributes of two stage outputs that differ (the bits of every
+    array, the value of every attribute but the volatile provenance ones)."""
+    bad = [k for k in set(a.variables) | set(b.variables)
+           if k not in a.variables or k not in b.variables
+           or a[k].dtype != b[k].dtype or a[k].values.tobytes() != b[k].values.tobytes()]
+    bad += [k for k in set(a.attrs) | set(b.attrs) if k not in VOLATILE
+            and str(a.attrs.get(k)) != str(b.attrs.get(k))]
+    return sorted(bad)

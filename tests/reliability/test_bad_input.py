@@ -21,13 +21,11 @@ from gcrflow.engine import run
 from gcrflow.io.scene import open_scene_dataset, write_dataset, write_scene
 from gcrflow.sample.prepare import prepare
 
-from .scenes import pile
+from .scenes import TINY, pile
 
 SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow])
-TINY = ["sample.width=0.012", "sample.height=0.012", "sample.base_diameter=0.002",
-        "prep.target_porosity=0.5", "prep.initial_fraction=0.8", "prep.growth_rate=0.01"]
 
 
 @functools.cache

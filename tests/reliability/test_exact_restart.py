@@ -11,7 +11,7 @@ import xarray as xr
 from gcrflow.engine import run
 from gcrflow.io.scene import read_scene, write_scene
 
-from .scenes import differences, pile, result_bits, scene_bits
+from .scenes import differences, periodic_gas, pile, result_bits, scene_bits
 
 A, B = 300, 400  # steps of the two chunks
 #: a thin neighbour skin, so that both chunks rebuild their lists several times
@@ -86,6 +86,19 @@ def test_neighbour_skin_does_not_change_the_result(scene):
     b = run(scene, A + B, skin=0.6 * 2e-3)
     assert a.rebuilds > b.rebuilds
     assert differences(result_bits(a), result_bits(b)) == []
+
+
+@pytest.mark.parametrize("cut", [1300, 4100])
+def test_periodic_chunked_run_is_bit_identical(cut):
+    """Disks crossing the periodic sides: wrapped at the step they cross, not at a rebuild,
+    so the rebuild schedule (which a restart changes) does not round their positions."""
+    scene = periodic_gas()
+    whole = run(scene, 6000, skin=SKIN)
+    first = run(scene, cut, skin=SKIN)
+    second = run(first.scene, 6000 - cut, dt=first.dt, skin=SKIN)
+    assert np.abs(whole.scene.pos - scene.pos).max() > 0.5 * (scene.box[1] - scene.box[0])
+    assert differences(result_bits(second), result_bits(whole)) == []
+    assert differences(result_bits(run(scene, 6000, skin=0.3 * 2e-3)), result_bits(whole)) == []
 
 
 def test_run_command_in_chunks_is_one_call(tmp_path, monkeypatch, capsys):

@@ -1,0 +1,53 @@
+"""The laboratory tests resume from a checkpoint bit-identically: biaxial and CBR on a tiny
+prepared sample, resumed from a checkpoint in the middle of the test (saved states and the
+last engine result restored), against the uninterrupted test."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from gcrflow.config import load_config
+from gcrflow.io.checkpoint import Checkpoint
+from gcrflow.io.scene import write_dataset
+from gcrflow.lab.biaxial import biaxial
+from gcrflow.lab.cbr import cbr
+from gcrflow.sample.prepare import prepare
+
+from .scenes import TINY, same_output
+
+STAGES = {
+    "biaxial": (biaxial, ["biaxial.max_strain=0.01"]),
+    "cbr": (cbr, ["cbr.piston_width=0.004", "cbr.max_penetration=0.0008"]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_lab_test_resumed_mid_way_is_bit_identical(name, tmp_path, monkeypatch):
+    function, sets = STAGES[name]
+    sample_path = tmp_path / "sample.nc"
+    sample = prepare(load_config(None, [*TINY, f"sample.geometry={name}"]))
+    write_dataset(sample, sample_path)
+    config = load_config(None, [*sets, "checkpoint.interval_s=1e-6"])
+    copies = []
+    save = Checkpoint.save
+
+    def keep(self, *args, **kw):
+        save(self, *args, **kw)
+        copies.append(tmp_path / f"copy{len(copies)}.nc")
+        shutil.copy(self.path, copies[-1])
+
+    monkeypatch.setattr(Checkpoint, "save", keep)
+    whole = function(config, sample, sources=[sample_path],
+                     checkpoint=tmp_path / "a.checkpoint.nc")
+    monkeypatch.setattr(Checkpoint, "save", save)
+    assert len(copies) > 4
+    for k in (len(copies) // 3, 2 * len(copies) // 3):  # phases and saved states differ
+        middle = tmp_path / f"b{k}.checkpoint.nc"
+        shutil.copy(copies[k], middle)
+        resumed = function(config, sample, sources=[sample_path], checkpoint=middle)
+        assert same_output(whole.main, resumed.main) == [], k
+        assert sorted(whole.extras) == sorted(resumed.extras)
+        for key in whole.extras:
+            assert same_output(whole.extras[key], resumed.extras[key]) == [], (k, key)
