@@ -9,6 +9,12 @@ rule study_config:
         config=config,
     log:
         f"results/{STUDY}/logs/study_config.log",
+    benchmark:
+        f"results/{STUDY}/benchmarks/study_config.tsv"
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
     run:
         import yaml
 

@@ -68,6 +68,8 @@ rule crate:
         "results/crate/ro-crate-metadata.json",
     log:
         f"results/{STUDY}/logs/crate.log",
+    benchmark:
+        f"results/{STUDY}/benchmarks/crate.tsv"
     params:
         gcrflow=GCRFLOW,
         crate=lambda wildcards, output: os.path.dirname(output[0]),
