@@ -7,7 +7,8 @@ Each contact contributes ``k b b^T`` per spring (normal, shear, rolling); by Cau
 k |M^-1/2 b|^2``, the spring's stiffness times the inverse masses and inverse inertias
 (lever arm squared) of both its bodies. This is exact for two disks in head-on contact and
 conservative otherwise, for disks and clumps alike. A body without contacts counts as touching
-one identical body, so a loose scene still gets a finite, safe step.
+one identical body at the worst point (for a clump, a member's far side, lever ``|offset| + r``),
+so a loose scene still gets a finite, safe step.
 """
 
 from __future__ import annotations
@@ -90,10 +91,18 @@ def stiffness_bound(
         bi = i if clump is None or clump[i] < 0 else n + clump[i]
         value = lam[bi]
         if not touched[bi] and inv_mass[i] > 0.0:
-            # one contact with an identical body
-            value = 2.0 * kn * inv_mass[i]
+            # one contact with an identical body, on this disk at its farthest point from
+            # the body's centre (a clump member's lever reaches |offset| + r)
+            lever = 0.0
+            shear_lever = radius[i] ** 2
+            if clump is not None and clump[i] >= 0:
+                c = clump[i]
+                dx, dy = minimum_image(pos[i, 0] - com[c, 0], pos[i, 1] - com[c, 1], period)
+                lever = (np.sqrt(dx * dx + dy * dy) + radius[i]) ** 2
+                shear_lever = lever
+            value = 2.0 * kn * (inv_mass[i] + lever * inv_inertia[i])
             if rotation:
-                value += 2.0 * ks * (inv_mass[i] + radius[i] ** 2 * inv_inertia[i])
+                value += 2.0 * ks * (inv_mass[i] + shear_lever * inv_inertia[i])
                 value += 2.0 * kr_factor * ks * (radius[i] / 2) ** 2 * inv_inertia[i]
         largest = max(largest, value)
     return largest

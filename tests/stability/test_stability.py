@@ -1,0 +1,231 @@
+"""Numerical stability stress test (issue 8, docs/stability.md): the engine either stays
+stable or stops with its clear error before writing anything; never NaN or a particle outside
+the domain in an output; the critical-step estimate is conservative where it is checked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import xarray as xr
+from cases import (
+    bonded_chain,
+    bonded_pair,
+    clump_pair,
+    clump_rain,
+    empirical_limit,
+    garbage,
+    impact,
+    lattice,
+    probe,
+    servo_box,
+    settled_pile,
+    shaken,
+    with_material,
+)
+
+from gcrflow import cli
+from gcrflow.engine import critical_time_step, run
+from gcrflow.io.scene import dataset_to_scene, write_scene
+from gcrflow.lab.loading import wall_normal_forces
+
+# ---------------------------------------------------------------------------------------------
+# fast: the refusal, the clump estimate, the CLI, the exact and a conservative bound
+# ---------------------------------------------------------------------------------------------
+
+
+def test_step_refused_exactly_above_the_critical_step():
+    """Up to dt_c the step is accepted (and the frictional lattice stays bounded and clean);
+    the smallest step above it, or a factor above 1, is refused before anything runs."""
+    scene = lattice(1.0, friction=0.5)
+    dt_c = critical_time_step(scene)
+    at = probe(scene, 2000, dt=dt_c)
+    assert at.status == "stable" and not at.garbage
+    assert at.energy_ratio < 1.5
+    for options in (dict(dt=dt_c * (1 + 1e-9)), dict(dt=1.5 * dt_c), dict(dt_factor=1.01)):
+        out = probe(scene, 10, **options)
+        assert out.status == "refused", options
+        assert "critical step" in out.cause or "dt_factor" in out.cause
+
+
+def test_a_free_clump_gets_the_step_of_its_worst_contact():
+    """A clump without contacts counts as touching an identical clump at its worst point: its
+    step may not exceed the one of two such clumps touching through tiny rim members off the
+    line of centres (it did, by 42 % for 1:10 members, before the estimate used the member's
+    lever arm; the impact then blew them out of the domain at that step)."""
+    for ratio in (3.0, 10.0, 20.0):
+        free = critical_time_step(clump_pair(ratio, gap=1e-4))
+        touching = critical_time_step(clump_pair(ratio, gap=-1e-7))
+        assert free <= touching, ratio
+    # the impact at the old free step (1.42 x the new one) left the domain; at the new one
+    # it is clean, or stopped by the step check once more members touch
+    out = probe(clump_pair(10.0, gap=1e-4, speed=0.1), 3000, dt_factor=1.0)
+    assert not out.garbage
+    assert out.status == "stable" or "critical step" in out.cause, out.cause
+    out = probe(clump_pair(10.0, gap=1e-4, speed=0.1), 3000, dt_factor=0.7)
+    assert out.status == "stable" and not out.garbage
+    assert out.energy_ratio < 1.05
+
+
+def test_bound_exact_for_a_bonded_pair_and_conservative_for_a_lattice():
+    """Bisected stability limit over dt_c: 1 for the one normal mode of a bonded pair (the
+    bound is exact there), above 1 for a frictional lattice (Cauchy-Schwarz bound)."""
+    _, exact = empirical_limit(bonded_pair(), steps=2000)
+    assert exact == pytest.approx(1.0, abs=0.02)
+    _, ratio = empirical_limit(lattice(1.0, friction=0.5), steps=2000)
+    assert ratio >= 1.0
+
+
+def _cli_run(tmp_path, scene, *args):
+    src = tmp_path / "scene.nc"
+    out = tmp_path / "out.nc"
+    write_scene(scene, src)
+    code = cli.main(["run", str(src), "--out", str(out), *args])
+    return code, out
+
+
+def test_cli_stops_an_unstable_impact_with_exit_2_and_no_file(tmp_path, capsys):
+    """A 10 m/s impact on a soft wall (overlap about 3 radii) stops on the overlap guard:
+    exit status 2, one error line naming the scene, and no output (nor a temporary) left."""
+    code, out = _cli_run(tmp_path, impact(10.0, kn=1e5), "--steps", "2000")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.nc"]
+    assert err[-1].startswith("gcrflow: error: ") and "scene.nc" in err[-1]
+    assert "overlap" in err[-1]
+    # a step above the critical one: refused the same way
+    code, out = _cli_run(tmp_path, impact(1.0), "--steps", "10", "--dt", "1")
+    assert code == 2 and not out.exists()
+    assert "exceeds the critical step" in capsys.readouterr().err
+
+
+def test_cli_output_of_a_stable_impact_is_clean(tmp_path):
+    """A 1 m/s impact at the full critical step: exit 0, finite, inside the domain."""
+    code, out = _cli_run(tmp_path, impact(1.0, kn=1e6), "--steps", "3000", "--dt-factor", "1")
+    assert code == 0
+    with xr.open_dataset(out) as ds:
+        scene = dataset_to_scene(ds.load())
+    assert np.isfinite(scene.pos).all() and np.isfinite(scene.vel).all()
+    assert garbage(run(scene, 0)) == []
+
+
+# ---------------------------------------------------------------------------------------------
+# slow: the stability map's cases (tests/stability/stability_map.py writes the same as a table)
+# ---------------------------------------------------------------------------------------------
+
+STEPS = 3000
+
+
+def _undamped(scene, **changes):
+    return with_material(scene, local_damping=0.0, **changes)
+
+
+def _never_garbage(out):
+    """Stable and clean, or stopped / refused by the engine (nothing returned)."""
+    assert not out.garbage, out.garbage
+    if out.status != "stable":
+        assert out.result is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("size_ratio", [1.5, 10.0])
+@pytest.mark.parametrize("factor", [0.1, 0.2, 0.5, 0.8, 0.95, 1.0, 1.01, 1.5, 2.0])
+def test_step_factor_sweep(size_ratio, factor):
+    scene = shaken(_undamped(settled_pile(size_ratio=size_ratio)), 0.1)
+    if factor > 1:
+        out = probe(scene, STEPS, dt=factor * critical_time_step(scene))
+        assert out.status == "refused"
+        return
+    out = probe(scene, STEPS, dt_factor=factor)
+    _never_garbage(out)
+    if factor <= 0.5:
+        assert out.status == "stable"
+        assert out.energy_ratio < 1.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ks_ratio", [0.1, 0.25, 0.5, 1.0])
+@pytest.mark.parametrize("factor", [0.2, 0.5, 1.0])
+def test_stiffness_ratio(ks_ratio, factor):
+    scene = shaken(_undamped(settled_pile(), ks=ks_ratio * 1e6), 0.1)
+    out = probe(scene, STEPS, dt_factor=factor)
+    _never_garbage(out)
+    if factor <= 0.5:
+        assert out.status == "stable" and out.energy_ratio < 1.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kn", [1e4, 1e5, 1e6, 1e7, 1e8])
+@pytest.mark.parametrize("factor", [0.2, 1.0])
+def test_normal_stiffness_decades(kn, factor):
+    scene = shaken(_undamped(settled_pile(kn=kn)), 0.1)
+    out = probe(scene, STEPS, dt_factor=factor)
+    _never_garbage(out)
+    if factor <= 0.5:
+        assert out.status == "stable" and out.energy_ratio < 1.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("size_ratio", [1.0, 2.0, 5.0, 10.0])
+@pytest.mark.parametrize("factor", [0.2, 0.5, 1.0])
+def test_polydispersity(size_ratio, factor):
+    scene = shaken(_undamped(settled_pile(size_ratio=size_ratio)), 0.1)
+    out = probe(scene, STEPS, dt_factor=factor)
+    _never_garbage(out)
+    if factor <= 0.5:
+        assert out.status == "stable" and out.energy_ratio < 1.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("onto", ["wall", "disk"])
+@pytest.mark.parametrize("kn", [1e5, 1e6, 1e7])
+@pytest.mark.parametrize("speed", [0.1, 1.0, 3.0, 10.0])
+@pytest.mark.parametrize("factor", [0.2, 1.0])
+def test_impact_speed(onto, kn, speed, factor):
+    """Stable when the linear-spring overlap v sqrt(m*/kn) stays under the guard's limit;
+    otherwise stopped by the overlap guard; never a particle through the wall."""
+    scene = impact(speed, kn=kn, onto=onto)
+    out = probe(scene, STEPS, dt_factor=factor)
+    _never_garbage(out)
+    m = scene.material.density * np.pi * scene.radius[-1] ** 2
+    m_eff = m if onto == "wall" else m / 2
+    overlap = speed * np.sqrt(m_eff / kn) / scene.radius[-1]
+    if overlap < 0.4 and factor <= 0.2:
+        assert out.status == "stable"
+    if overlap > 0.6:
+        assert out.status == "stopped"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ratio", [3.0, 10.0, 20.0])
+@pytest.mark.parametrize("speed", [0.0, 1.0, 10.0])
+@pytest.mark.parametrize("factor", [0.2, 0.5, 1.0])
+def test_clumps_with_tiny_members(ratio, speed, factor):
+    out = probe(clump_rain(ratio, speed=speed), STEPS, dt_factor=factor)
+    _never_garbage(out)
+    if speed <= 1.0 and factor <= 0.5:
+        assert out.status == "stable"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha", [0.1, 0.5, 1.0, 2.0, 4.0, 8.0])
+def test_servo_gain(alpha):
+    """PFC servo gains G = alpha / (k_w dt): below 1 the lid holds its target; above, an
+    unstable servo must still never produce garbage."""
+    scene = servo_box(alpha)
+    out = probe(scene, STEPS, dt_factor=0.2)
+    _never_garbage(out)
+    if alpha <= 0.5:
+        assert out.status == "stable"
+        held = wall_normal_forces(out.result)[2] / scene.walls.servo_force[2]
+        assert held == pytest.approx(1.0, rel=0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", [
+    lattice(), lattice(0.1, friction=0.5), lattice(kn=1e8, friction=0.5),
+    bonded_chain(10.0), clump_pair(3.0, bonded=True), clump_pair(10.0, bonded=True),
+], ids=["lattice", "lattice-ks0.1", "lattice-kn1e8", "chain-1:10", "clumps-1:3", "clumps-1:10"])
+def test_critical_step_is_conservative(scene):
+    _, ratio = empirical_limit(scene)
+    assert ratio >= 1.0
