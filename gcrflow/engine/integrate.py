@@ -3,8 +3,11 @@
 Bodies are free disks (integrated per disk) and clumps (member forces and torques reduced to
 the clump, the clump integrated, the members placed rigidly). The net force of a body is its
 contact force plus gravity, minus PFC local damping ``alpha |F| sign(v)`` per degree of
-freedom. ``kick`` and ``drift`` compose into velocity Verlet (half kick, drift, force, half
-kick) or leapfrog (force, kick, drift), see ``loop.py``.
+freedom; with a background flow (velocity gradient L about an origin o) the damping acts on the
+fluctuation ``v - L (x - o)`` and ``omega - spin(L)`` instead, so that it does not resist a
+homogeneous deformation of the specimen (as Yade's damping in a deforming periodic cell).
+``kick`` and ``drift`` compose into velocity Verlet (half kick, drift, force, half kick) or
+leapfrog (force, kick, drift), see ``loop.py``.
 """
 
 from __future__ import annotations
@@ -22,9 +25,22 @@ def _damped(f, v, alpha):
     return f - alpha * abs(f) * np.sign(v)
 
 
+@njit(cache=True, error_model="numpy")
+def flow_velocity(x, y, flow):
+    """Background velocity (vx, vy, spin) at (x, y) of ``flow`` = (Lxx, Lxy, Lyx, Lyy, ox,
+    oy); zero without a flow."""
+    if flow is None:
+        return 0.0, 0.0, 0.0
+    dx = x - flow[4]
+    dy = y - flow[5]
+    return (flow[0] * dx + flow[1] * dy, flow[2] * dx + flow[3] * dy,
+            0.5 * (flow[2] - flow[1]))
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
-def finalize_free(vel, omega, force, torque, mass, clump, fixed, gravity, alpha):
-    """Net force and torque of free disks: contact + gravity, then local damping."""
+def finalize_free(vel, omega, force, torque, mass, clump, fixed, gravity, alpha, pos, flow):
+    """Net force and torque of free disks: contact + gravity, then local damping (of the
+    velocity relative to the background ``flow``, None for none)."""
     n = force.shape[0]
     for i in prange(n):
         if fixed[i] != 0:
@@ -36,10 +52,11 @@ def finalize_free(vel, omega, force, torque, mass, clump, fixed, gravity, alpha)
         if gravity is not None:
             fx += mass[i] * gravity[0]
             fy += mass[i] * gravity[1]
-        force[i, 0] = _damped(fx, vel[i, 0], alpha)
-        force[i, 1] = _damped(fy, vel[i, 1], alpha)
+        ux, uy, spin = flow_velocity(pos[i, 0], pos[i, 1], flow)
+        force[i, 0] = _damped(fx, vel[i, 0] - ux, alpha)
+        force[i, 1] = _damped(fy, vel[i, 1] - uy, alpha)
         if torque is not None:
-            torque[i] = _damped(torque[i], omega[i], alpha)
+            torque[i] = _damped(torque[i], omega[i] - spin, alpha)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -115,16 +132,17 @@ def reduce_clumps(pos, force, torque, cstart, cmembers, com, cforce, ctorque, pe
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def finalize_clumps(cvel, comega, cforce, ctorque, cmass, gravity, alpha):
+def finalize_clumps(cvel, comega, cforce, ctorque, cmass, gravity, alpha, com, flow):
     for c in prange(cvel.shape[0]):
         fx = cforce[c, 0]
         fy = cforce[c, 1]
         if gravity is not None:
             fx += cmass[c] * gravity[0]
             fy += cmass[c] * gravity[1]
-        cforce[c, 0] = _damped(fx, cvel[c, 0], alpha)
-        cforce[c, 1] = _damped(fy, cvel[c, 1], alpha)
-        ctorque[c] = _damped(ctorque[c], comega[c], alpha)
+        ux, uy, spin = flow_velocity(com[c, 0], com[c, 1], flow)
+        cforce[c, 0] = _damped(fx, cvel[c, 0] - ux, alpha)
+        cforce[c, 1] = _damped(fy, cvel[c, 1] - uy, alpha)
+        ctorque[c] = _damped(ctorque[c], comega[c] - spin, alpha)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")

@@ -177,7 +177,7 @@ def compute_forces(particles, clumps, walls, bonds, nb, wnb, force, torque, phys
     pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia, clump, fixed = particles
     row_start, pair_j, tr_start, tr_pair, pair_bond, shear, rolling, pair_f, pair_t, pair_fn, \
         ref_pos = nb
-    law, wall_law, period, gravity, alpha, max_overlap = physics
+    law, wall_law, period, gravity, alpha, max_overlap, flow = physics
     rest, shear_b, broken, break_step, break_x, break_y = bond_arrays(bonds)
     too_deep, broke = pair_forces(
         pos, vel, omega, radius, inv_mass, row_start, pair_j, shear, rolling, pair_bond, rest,
@@ -195,12 +195,12 @@ def compute_forces(particles, clumps, walls, bonds, nb, wnb, force, torque, phys
         )
         work = add_wall_forces(wrow_start, wall_of, wp_f, wp_t, wvel, force, torque, wall_force,
                                dt)
-    finalize_free(vel, omega, force, torque, mass, clump, fixed, gravity, alpha)
+    finalize_free(vel, omega, force, torque, mass, clump, fixed, gravity, alpha, pos, flow)
     if clumps is not None:
         cstart, cmembers, com, cvel, cangle, comega = clumps[:6]
         cmass, cforce, ctorque = clumps[6], clumps[12], clumps[13]
         reduce_clumps(pos, force, torque, cstart, cmembers, com, cforce, ctorque, period)
-        finalize_clumps(cvel, comega, cforce, ctorque, cmass, gravity, alpha)
+        finalize_clumps(cvel, comega, cforce, ctorque, cmass, gravity, alpha, com, flow)
     return too_deep, broke, work
 
 

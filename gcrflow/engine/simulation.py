@@ -108,8 +108,9 @@ def _unwrap_members(pos: np.ndarray, clump: np.ndarray, period) -> None:
 
 
 def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
-            specialize: bool = True) -> _Prepared:
+            specialize: bool = True, damping_flow=None) -> _Prepared:
     """Copy the scene into loop arrays, choosing the physics it needs (None = compiled out).
+    ``damping_flow``: see :func:`run`.
 
     ``specialize=False`` compiles every feature in (idle where the scene does not use it):
     the baseline against which the specialised loop's savings are measured.
@@ -229,7 +230,12 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
            mat.bond_kn, mat.bond_ks, mat.bond_tensile_strength, mat.bond_shear_strength)
     wall_law = (mat.kn, mat.ks, mat.wall_friction, zeta, mat.rolling_friction,
                 mat.rolling_stiffness)
-    physics = (law, wall_law, period, gravity, alpha, float(max_overlap))
+    flow = None
+    if damping_flow is not None:
+        flow = _damping_flow(damping_flow, period)
+        if alpha is None:
+            flow = None  # no local damping: nothing to refer to the flow
+    physics = (law, wall_law, period, gravity, alpha, float(max_overlap), flow)
     # the springs that act (an idle, compiled-in feature adds no stiffness)
     real_bonds = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
     springs = (mat.kn, mat.ks, mat.rolling_stiffness if mat.rolling_friction > 0 else 0.0,
@@ -283,6 +289,27 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
                      springs, rotation, features, restart)
 
 
+def _damping_flow(damping_flow, period) -> tuple:
+    """(Lxx, Lxy, Lyx, Lyy, ox, oy) of ``damping_flow`` = (velocity gradient 2 x 2, origin);
+    ValueError naming what is wrong."""
+    try:
+        gradient, origin = damping_flow
+        grad = np.asarray(gradient, np.float64)
+        orig = np.asarray(origin, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("damping_flow must be (velocity gradient 2 x 2 in 1/s, origin (x, y) "
+                         f"in m), got {damping_flow!r}") from None
+    if grad.shape != (2, 2) or orig.shape != (2,) or not (
+            np.all(np.isfinite(grad)) and np.all(np.isfinite(orig))):
+        raise ValueError("damping_flow must be (velocity gradient 2 x 2 in 1/s, origin (x, y) "
+                         f"in m) of finite numbers, got {damping_flow!r}")
+    if period is not None:
+        raise ValueError("damping_flow is for bounded specimens: positions in a periodic box "
+                         "are wrapped, so a background flow L (x - origin) would jump")
+    return (float(grad[0, 0]), float(grad[0, 1]), float(grad[1, 0]), float(grad[1, 1]),
+            float(orig[0]), float(orig[1]))
+
+
 def _critical(prep: _Prepared, damping_ratio: float) -> float:
     lam = loop.critical_bound(prep.particles, prep.clumps, prep.walls, prep.bonds, prep.nb,
                               prep.wnb, prep.springs, prep.geometry[1], prep.rotation)
@@ -307,6 +334,7 @@ def run(
     energy_tolerance: float = 0.5,
     threads: int | None = None,
     specialize: bool = True,
+    damping_flow=None,
 ) -> RunResult:
     """Advance ``scene`` by ``steps`` steps and return the new state and its contacts.
 
@@ -315,7 +343,11 @@ def run(
     stops the run; ``energy_every`` steps the energy balance is checked (0 disables it).
     ``threads`` defaults to Numba's thread count (one thread below ``SERIAL_BELOW`` disks);
     the result is bit-identical whatever the thread count. ``specialize=False`` compiles
-    every physics feature in, idle (a benchmark baseline; same results).
+    every physics feature in, idle (a benchmark baseline; same results). ``damping_flow`` =
+    (L, origin), a velocity gradient L (2 x 2, 1/s: L[a][b] = d v_a / d x_b) about an origin
+    (m): local damping then acts on each body's velocity relative to L (x - origin) and its
+    spin relative to (L[1][0] - L[0][1]) / 2, so that it does not resist the homogeneous
+    deformation imposed by moving walls (None: on the absolute velocities).
     """
     started = _time.perf_counter()
     if int(steps) != steps or steps < 0:
@@ -334,7 +366,7 @@ def run(
             )
         numba.set_num_threads(threads)
     try:
-        prep = prepare(scene, skin, max_overlap, specialize)
+        prep = prepare(scene, skin, max_overlap, specialize, damping_flow)
         zeta = scene.material.damping_ratio
         dt_c = _critical(prep, zeta)
         if dt is None:

@@ -121,6 +121,7 @@ class BiaxialTest(LoadingTest):
         self.tolerance = float(b["consolidation_tolerance"])
         self.max_consolidation = int(b["consolidation_max_chunks"])
         self.alpha = float(b["servo_alpha"])
+        self.damp_fluctuations = bool(b["damp_fluctuations"])
         self.integral = float(b["servo_integral"])
         self.chunk_steps = int(b["chunk_steps"])
         self.dt_factor = float(b["dt_factor"])
@@ -160,8 +161,23 @@ class BiaxialTest(LoadingTest):
             servo_wall(state, w, self.confining * (width if platen else height), dt=dt,
                        alpha=self.alpha, vmax=self.vmax)
 
+    def damping_flow(self, state: LoadingState):
+        """During the shear (``biaxial.damp_fluctuations``): the homogeneous deformation of
+        the walls, platens closing at their speed and the lateral walls at the last chunk's
+        mean lateral rate, about the specimen centre. Local damping then acts on the
+        fluctuations only: on the absolute velocities its drag on the affine motion is a body
+        force that the walls carry and the contacts do not (measured: 9 % of the stress of
+        the default test at peak, docs/cli.md)."""
+        if state.phase != "shear" or not self.damp_fluctuations:
+            return None
+        xl, xr, yb, yt = specimen_box(state.scene)
+        rate_y = -2.0 * self.platen_speed / (yt - yb)
+        rate_x = state.marks.get("lateral_rate", 0.0)
+        return ((rate_x, 0.0), (0.0, rate_y)), (0.5 * (xl + xr), 0.5 * (yb + yt))
+
     def update(self, state: LoadingState, result) -> dict[str, float] | None:
         width, height = _specimen(result.scene)
+        self._lateral_rate(state, width, result.scene.time)
         force = wall_normal_forces(result)
         stress = {w: force[w] / (width if w in (BOTTOM, TOP) else height) for w in range(4)}
         servo_integrate(state, result, self.integral)
@@ -221,6 +237,14 @@ class BiaxialTest(LoadingTest):
         if state.done:
             state.saved["end"] = (index, result)
         return row
+
+    @staticmethod
+    def _lateral_rate(state: LoadingState, width: float, time: float) -> None:
+        """Mean rate of width change over the last chunk, (dw / dt) / w (1/s), in marks."""
+        m = state.marks
+        if "last_width" in m and time > m["last_time"]:
+            m["lateral_rate"] = (width - m["last_width"]) / (time - m["last_time"]) / width
+        m["last_width"], m["last_time"] = width, time
 
     def progress(self, state: LoadingState) -> str:
         if state.phase == "consolidate" or not state.rows:

@@ -220,6 +220,11 @@ class LoadingTest:
         """One log line's worth of where the test is."""
         return f"{state.phase}, chunk {state.chunks}"
 
+    def damping_flow(self, state: LoadingState):
+        """Background flow (velocity gradient, origin) the local damping of the next chunk
+        refers to (``gcrflow.engine.run``'s ``damping_flow``); None: absolute velocities."""
+        return None
+
 
 def next_dt(state: LoadingState, dt_factor: float) -> float:
     """Time step of the next chunk: ``dt_factor`` of the critical step of the last chunk's
@@ -232,7 +237,8 @@ def next_dt(state: LoadingState, dt_factor: float) -> float:
 def loading_chunk(state: LoadingState, test: LoadingTest) -> None:
     """The loop body: walls set, one engine chunk, row recorded, phase and stop decided."""
     test.control(state)
-    result = run(state.scene, test.chunk_steps, dt=next_dt(state, test.dt_factor))
+    result = run(state.scene, test.chunk_steps, dt=next_dt(state, test.dt_factor),
+                 damping_flow=test.damping_flow(state))
     state.scene = result.scene
     state.result = result
     state.chunks += 1
