@@ -306,7 +306,11 @@ def clumps(config: dict, sample: xr.Dataset, *, command: str | None = None,
     aggregates of the gradation of ``config`` (resolved, :func:`gcrflow.config.load_config`)
     as rigid clumps or bonded clusters: a scene plus the ``clump`` and ``sieve`` tables,
     orientation fabric and provenance (datasets.md). ``sources``: the sample's path."""
-    from gcrflow.analysis import analyze_state, orientation_fabric
+    from gcrflow.analysis import (
+        analyze_state,
+        mechanical_coordination_number,
+        orientation_fabric,
+    )
     from gcrflow.engine import run
     from gcrflow.engine.state import Bonds, ContactHistory
     from gcrflow.io.provenance import provenance_attrs
@@ -448,7 +452,12 @@ def clumps(config: dict, sample: xr.Dataset, *, command: str | None = None,
             "(axial, over 0..360 deg)"})
     # one constructor: the scene's variable `clump` (on `particle`) and the dimension `clump`
     # of the aggregate table share a name, which item assignment refuses
-    ds = xr.Dataset({**scene_ds.variables, **new}, attrs=scene_ds.attrs)
+    # the sample's stage attributes carry over (a clumped sample is still a prepared sample
+    # for the tests: geometry, final friction, ...); what the clumps change is recomputed below
+    from gcrflow.sample.prepare import PREPARE_KEYS, SAMPLE_KEYS
+
+    carried = {k: sample.attrs[k] for k in (*PREPARE_KEYS, *SAMPLE_KEYS) if k in sample.attrs}
+    ds = xr.Dataset({**scene_ds.variables, **new}, attrs={**carried, **scene_ds.attrs})
     nan = float("nan")
     attrs = {
         "coarse_fraction": float(measures["area"].sum() / total),
@@ -471,6 +480,8 @@ def clumps(config: dict, sample: xr.Dataset, *, command: str | None = None,
         "porosity": 1.0 - total / ((box[1] - box[0]) * (box[3] - box[2])),
         "coordination_number": float(meso["coordination_number"]),
         "mechanical_coordination_number": float(meso["mechanical_coordination_number"]),
+        "rattlers": np.int64(np.count_nonzero(
+            mechanical_coordination_number(c.i, c.j, aggregate).rattler_particles)),
         "fabric_a": float(meso["fabric_a"]), "fabric_theta": float(meso["fabric_theta"]),
         "gradation_file": str(gradation_path),
         "attribute_units": json.dumps(ATTRIBUTE_UNITS, separators=(",", ":")),

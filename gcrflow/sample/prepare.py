@@ -57,6 +57,11 @@ PREPARE_KEYS = (
 )
 
 
+#: the other sample attributes a later stage reads (the specimen and how it was prepared)
+SAMPLE_KEYS = ("geometry", "width", "height", "radius_scale", "prep_cycles", "wall_stress",
+               "wall_stress_x", "wall_stress_y")
+
+
 class PrepareError(ValueError):
     """The preparation cannot reach its targets (porosity out of reach, too many cycles)."""
 
@@ -310,7 +315,8 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             if not st.jammed:  # ... the gas phase: the stiffness-based step would take forever
                 fraction_now = 1.0 - porosity
                 if fraction_now < gas_fraction:  # far from any jamming: big steps, up to it
-                    growth = min(gas_cap, math.sqrt(gas_fraction / fraction_now) - 1.0)
+                    # (and a small step past it, so the fraction does reach it)
+                    growth = min(gas_cap, math.sqrt(gas_fraction / fraction_now) - 1.0 + cap)
                 else:  # near jamming: small steps, so the jamming overshoot stays small
                     growth = max(growth, cap * (1.0 - stress / target_stress))
             elif stress < (1.0 - tol) * target_stress:

@@ -440,6 +440,13 @@ def test_cli_on_a_prepared_sample(tmp_path, capsys):
         assert ds[name].dims == ("clump",)
     for key in (*CLUMPS_KEYS, *PROVENANCE_KEYS):
         assert key in ds.attrs, key
+    # still a prepared sample for the laboratory tests (the workflow runs biaxial on it)
+    from gcrflow.lab.loading import prepared_scene
+    from gcrflow.sample.prepare import PREPARE_KEYS, SAMPLE_KEYS
+
+    for key in (*PREPARE_KEYS, *SAMPLE_KEYS):
+        assert key in ds.attrs, key
+    assert prepared_scene(ds, str(out), "biaxial").clump_count == ds.attrs["clumps"]
     units = json.loads(ds.attrs["attribute_units"])
     assert units["orientation_theta"] == "degree" and units["coarse_fraction"] == "1"
     inputs = {e["name"]: e for e in json.loads(ds.attrs["inputs"])}
