@@ -5,8 +5,8 @@ is *refused* (``ValueError``: a step above the critical one), *stopped* by a sta
 (``SimulationError``) or *stable*; a stable run's output is checked for garbage (NaN, a
 particle outside the domain or behind a wall of its box, an overlap past the guard's limit,
 energy grown without a source). ``empirical_limit`` finds, by bisection, the largest step at
-which a scene stays bounded, with the engine's refusal and guards bypassed, to compare it with
-the critical-step estimate.
+which a scene's vibration stays bounded, with the engine's refusal and guards bypassed, to
+compare it with the critical-step estimate.
 """
 
 from __future__ import annotations
@@ -29,10 +29,12 @@ from gcrflow.engine import (  # noqa: E402
     SimulationError,
     Walls,
     critical_time_step,
+    guards,
     loop,
     run,
     simulation,
 )
+from gcrflow.sample.prepare import _box_walls  # noqa: E402
 
 R = 1e-3  # base radius (m)
 
@@ -160,37 +162,44 @@ def probe(scene: Scene, steps: int, *, dt_factor: float | None = None, dt: float
 # ---------------------------------------------------------------------------------------------
 
 
-def unchecked_energies(scene: Scene, dt: float, steps: int, chunk: int = 100) -> np.ndarray:
-    """Energy (kinetic + spring, J/m) every ``chunk`` steps of velocity Verlet at ``dt``, with
-    the critical-step refusal, the rebuild check and the guards off (NaN once it blew up)."""
+def _kinetic(prep) -> float:
+    vel, omega, mass, inertia, clump = (prep.particles[k] for k in (1, 2, 4, 5, 8))
+    c = prep.clumps
+    if c is None:
+        return guards.kinetic_energy(vel, omega, mass, inertia, clump, None, None, None, None)
+    return guards.kinetic_energy(vel, omega, mass, inertia, clump, c[3], c[5], c[6], c[7])
+
+
+def unchecked_kinetic(scene: Scene, dt: float, steps: int, chunk: int = 20) -> np.ndarray:
+    """Kinetic energy (J/m) at the start and every ``chunk`` steps of velocity Verlet at
+    ``dt``, with the critical-step refusal, the rebuild check and the guards off (the last
+    value NaN if a position became non-finite or left the domain)."""
     prep = simulation.prepare(scene, None, max_overlap=np.inf)
     n = scene.count
     force = np.zeros((n, 2))
     torque = None if prep.particles[2] is None else np.zeros(n)
     nb, wnb = prep.nb, prep.wnb
-    energies = []
+    energies = [_kinetic(prep)]
     for k in range(0, steps, chunk):
         status, _, _, _, nb, wnb, _ = loop.advance(
             chunk, k, float(dt), loop.VERLET, int(k > 0), force, torque, prep.particles,
             prep.clumps, prep.walls, prep.bonds, prep.bond_ends, nb, wnb, prep.geometry,
             prep.physics, prep.springs, prep.rotation, np.inf, 0, 0.0,
         )
-        if status != 0:  # NaN or out of the domain: blown up
+        if status != guards.OK:
             energies.append(np.nan)
             break
-        energies.append(loop.system_energy(prep.particles, prep.clumps, prep.walls, prep.bonds,
-                                           nb, wnb, prep.springs, prep.geometry[1]))
+        energies.append(_kinetic(prep))
     return np.asarray(energies)
 
 
-def bounded(scene: Scene, dt: float, steps: int, growth: float = 10.0) -> bool:
-    """True if the energy of the last quarter of the run stays within ``growth`` times the
-    largest of the first quarter (an unstable mode grows exponentially)."""
-    e = unchecked_energies(scene, dt, steps)
-    if not np.isfinite(e).all():
-        return False
-    q = max(1, e.size // 4)
-    return bool(e[-q:].max() <= growth * e[:q].max())
+def bounded(scene: Scene, dt: float, steps: int, cap: float = 100.0) -> bool:
+    """True if the kinetic energy stays below ``cap`` times its initial value (a stable
+    vibration about equilibrium exchanges it with the springs, times Verlet's bounded
+    oscillation ``1 / (1 - (dt omega / 2)^2)``; an unstable mode grows exponentially until
+    contacts open). The scenes start with small random velocities about an equilibrium."""
+    e = unchecked_kinetic(scene, dt, steps)
+    return bool(np.isfinite(e).all() and e.max() <= cap * e[0])
 
 
 def empirical_limit(scene: Scene, steps: int = 4000, lo: float = 0.5, hi: float = 8.0,
@@ -223,12 +232,6 @@ def radii(n: int, size_ratio: float, rmax: float, rng: np.random.Generator) -> n
     return r
 
 
-def box_walls(width: float, height: float) -> Walls:
-    """Four walls of a closed box (0, width) x (0, height), normals inward."""
-    corners = [(0.0, 0.0), (width, 0.0), (width, height), (0.0, height)]
-    return Walls.from_segments([(*corners[k], *corners[(k + 1) % 4]) for k in range(4)])
-
-
 def _grid_scene(r: np.ndarray, mat: Material, rng: np.random.Generator, columns: int) -> Scene:
     """Disks on a jittered grid in a closed box whose domain is the box itself."""
     n = r.size
@@ -239,7 +242,7 @@ def _grid_scene(r: np.ndarray, mat: Material, rng: np.random.Generator, columns:
     y = (k // columns + 0.5) * a + rng.uniform(-0.05, 0.05, n) * a
     width, height = columns * a, (rows + 1) * a
     return Scene.from_arrays(x, y, r, mat, (0.0, width, 0.0, height),
-                             walls=box_walls(width, height))
+                             walls=_box_walls(width, height))
 
 
 @lru_cache(maxsize=16)
@@ -387,7 +390,7 @@ def clump_rain(tiny_ratio: float, count: int = 12, kn: float = 1e6, speed: float
     height = (count // columns + 2) * pitch
     return Scene.from_arrays(pos[:, 0], pos[:, 1], r, mat, (0.0, width, 0.0, height),
                              clump=clump, vy=np.full(r.size, -speed),
-                             walls=box_walls(width, height))
+                             walls=_box_walls(width, height))
 
 
 def impact(speed: float, kn: float = 1e6, onto: str = "wall", damping_ratio: float = 0.0,
@@ -402,7 +405,7 @@ def impact(speed: float, kn: float = 1e6, onto: str = "wall", damping_ratio: flo
     else:
         x, y, vy, rr = [width / 2, width / 2], [r, 5 * r], [0.0, -speed], [r, r]
     return Scene.from_arrays(x, y, rr, mat, (0.0, width, 0.0, width), vy=vy,
-                             walls=box_walls(width, width))
+                             walls=_box_walls(width, width))
 
 
 @lru_cache(maxsize=2)
@@ -428,13 +431,14 @@ def _preloaded(stress: float, vmax: float) -> Scene:
     return scene
 
 
-def servo_box(alpha: float, stress: float = 1e5, vmax: float = 0.05) -> Scene:
+def servo_box(alpha: float, stress: float = 2e4, vmax: float = 0.5,
+              local_damping: float = 0.7) -> Scene:
     """The settled pile under a servo lid holding ``stress`` (Pa), its gain set to PFC's
     G = alpha / (k_w dt) (``gcrflow.lab.loading.servo_gain``: ``k_w`` the summed normal
     stiffness of the lid's contacts, ``dt`` the engine's default 0.2 dt_c)."""
     from gcrflow.lab.loading import servo_gain
 
-    scene = with_material(_preloaded(stress, vmax))
+    scene = with_material(_preloaded(stress, vmax), local_damping=local_damping)
     res = run(scene, 0)
     scene.walls.servo_gain[2] = servo_gain(res, 2, scene.material.kn, 0.2 * res.dt_critical,
                                            alpha)

@@ -101,15 +101,18 @@ def clump_table() -> list[str]:
 
 def servo_table() -> list[str]:
     rows = []
-    for alpha in (0.1, 0.5, 1.0, 2.0, 4.0, 8.0):
-        scene = cases.servo_box(alpha)
-        o = cases.probe(scene, STEPS, dt_factor=0.2)
-        target = scene.walls.servo_force[2]
-        held = ""
-        if o.status == "stable" and not o.garbage:
-            held = f"{wall_normal_forces(o.result)[2] / target:.3f}"
-        rows.append([f"{alpha:g}", _cell(o), held])
-    return _table(["servo alpha (G k_w dt)", "outcome at 0.2 dt_c", "lid force / target"], rows)
+    for damping in (0.7, 0.0):
+        for alpha in (0.1, 0.5, 1.0, 2.0, 4.0, 8.0, 32.0, 128.0):
+            scene = cases.servo_box(alpha, local_damping=damping)
+            o = cases.probe(scene, STEPS, dt_factor=0.2)
+            target = scene.walls.servo_force[2]
+            held = swing = ""
+            if o.status == "stable" and not o.garbage:
+                held = f"{wall_normal_forces(o.result)[2] / target:.3f}"
+                swing = f"{abs(o.result.scene.walls.vel[2, 1]):.3g}"
+            rows.append([f"{damping:g}", f"{alpha:g}", _cell(o), held, swing])
+    return _table(["local damping", "servo alpha (G k_w dt)", "outcome at 0.2 dt_c",
+                   "lid force / target", "lid speed at the end (m/s)"], rows)
 
 
 def limit_table() -> list[str]:
@@ -143,7 +146,7 @@ SECTIONS = [
          _undamped(cases.settled_pile(size_ratio=v)), 0.1))),
     ("Impact speed (one disk r = 1 mm, undamped, friction 0.5)", impact_table),
     ("Clumps with tiny and large members (12 clumps falling into a box)", clump_table),
-    ("Servo gain (lid held at 100 kPa on the pile, local damping 0.7)", servo_table),
+    ("Servo gain (lid held at 20 kPa on the pile, servo_vmax 0.5 m/s)", servo_table),
     ("Critical-step estimate against the empirical stability limit (bisection)", limit_table),
 ]
 

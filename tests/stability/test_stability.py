@@ -201,24 +201,34 @@ def test_impact_speed(onto, kn, speed, factor):
 @pytest.mark.parametrize("speed", [0.0, 1.0, 10.0])
 @pytest.mark.parametrize("factor", [0.2, 0.5, 1.0])
 def test_clumps_with_tiny_members(ratio, speed, factor):
+    """Dropped at rest: stable up to half the critical step. At 1 m/s the overlap of a tiny
+    member (v sqrt(M/kn), about 0.9 of a 1:10 member's radius) stops the run, and at 10 m/s
+    clumps go through the walls: stopped (left domain), never written."""
     out = probe(clump_rain(ratio, speed=speed), STEPS, dt_factor=factor)
     _never_garbage(out)
-    if speed <= 1.0 and factor <= 0.5:
+    if speed == 0.0 and factor <= 0.5:
         assert out.status == "stable"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("alpha", [0.1, 0.5, 1.0, 2.0, 4.0, 8.0])
-def test_servo_gain(alpha):
-    """PFC servo gains G = alpha / (k_w dt): below 1 the lid holds its target; above, an
-    unstable servo must still never produce garbage."""
-    scene = servo_box(alpha)
+@pytest.mark.parametrize("damping", [0.7, 0.0])
+@pytest.mark.parametrize("alpha", [0.1, 1.0, 2.0, 4.0, 32.0])
+def test_servo_gain(alpha, damping):
+    """PFC servo gains G = alpha / (k_w dt): up to 2 the lid holds its target and comes to
+    rest; above, the servo chatters at its speed cap (no guard sees it) but the output stays
+    clean and the lid's force within 5 % of its target."""
+    scene = servo_box(alpha, local_damping=damping)
     out = probe(scene, STEPS, dt_factor=0.2)
     _never_garbage(out)
-    if alpha <= 0.5:
-        assert out.status == "stable"
-        held = wall_normal_forces(out.result)[2] / scene.walls.servo_force[2]
-        assert held == pytest.approx(1.0, rel=0.1)
+    assert out.status == "stable"
+    held = wall_normal_forces(out.result)[2] / scene.walls.servo_force[2]
+    lid_speed = abs(out.result.scene.walls.vel[2, 1])
+    if alpha <= 2.0:
+        assert held == pytest.approx(1.0, abs=2e-3)
+        assert lid_speed < 0.1 * scene.walls.servo_vmax[2]
+    else:
+        assert held == pytest.approx(1.0, abs=0.05)
+        assert lid_speed == pytest.approx(scene.walls.servo_vmax[2])
 
 
 @pytest.mark.slow
