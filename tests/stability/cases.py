@@ -431,6 +431,17 @@ def _preloaded(stress: float, vmax: float) -> Scene:
     return scene
 
 
+def impact_with_margin(speed: float, kn: float, start: float, margin: float = 2.0) -> Scene:
+    """:func:`impact` from ``start`` (m) above the floor, in a domain reaching ``margin`` box
+    widths beyond the walls (the lab stages keep such a margin): a disk that passes through
+    the floor stays inside the domain."""
+    scene = impact(speed, kn=kn)
+    scene.pos[0, 1] = start
+    w = scene.box[1]
+    scene.box = (-margin * w, (1 + margin) * w, -margin * w, (1 + margin) * w)
+    return scene
+
+
 def servo_box(alpha: float, stress: float = 2e4, vmax: float = 0.5,
               local_damping: float = 0.7) -> Scene:
     """The settled pile under a servo lid holding ``stress`` (Pa), its gain set to PFC's

@@ -115,6 +115,23 @@ def servo_table() -> list[str]:
                    "lid force / target", "lid speed at the end (m/s)"], rows)
 
 
+def tunnel_table() -> list[str]:
+    rows = []
+    for kn in (1e5, 1e6, 1e7):
+        for v in (3.0, 10.0):
+            starts = np.linspace(3 * cases.R, 4 * cases.R, 6)
+            dt = cases.simulation.critical_time_step(cases.impact_with_margin(v, kn, starts[0]))
+            steps = int(np.ceil(8 * cases.R / (v * dt)))  # 8 radii of travel: at the floor
+            labels = []
+            for start in starts:
+                o = cases.probe(cases.impact_with_margin(v, kn, start), steps, dt_factor=1.0)
+                labels.append("GARBAGE: " + "; ".join(o.garbage) if o.garbage else o.label)
+            counts = ", ".join(f"{labels.count(k)} {k}" for k in sorted(set(labels)))
+            rows.append([f"{kn:g}", f"{v:g}", f"{v * dt / cases.R:.2f}", str(steps), counts])
+    return _table(["kn (N/m)", "speed (m/s)", "v dt / r", "steps",
+                   "outcomes of 6 start heights (3 to 4 r)"], rows)
+
+
 def limit_table() -> list[str]:
     scenes = {
         "two disks, bonded, ks = 0 (exact bound)": cases.bonded_pair(),
@@ -148,6 +165,8 @@ SECTIONS = [
     ("Clumps with tiny and large members (12 clumps falling into a box)", clump_table),
     ("Servo gain (lid held at 20 kPa on the pile, servo_vmax 0.5 m/s)", servo_table),
     ("Critical-step estimate against the empirical stability limit (bisection)", limit_table),
+    ("Wall tunnelling (impact on the floor at dt = dt_c, 8 radii of travel, domain with a "
+     "margin of two box widths beyond the walls)", tunnel_table),
 ]
 
 

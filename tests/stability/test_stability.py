@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import xarray as xr
 from cases import (
+    R,
     bonded_chain,
     bonded_pair,
     clump_pair,
@@ -15,6 +16,7 @@ from cases import (
     empirical_limit,
     garbage,
     impact,
+    impact_with_margin,
     lattice,
     probe,
     servo_box,
@@ -73,6 +75,17 @@ def test_bound_exact_for_a_bonded_pair_and_conservative_for_a_lattice():
     assert exact == pytest.approx(1.0, abs=0.02)
     _, ratio = empirical_limit(lattice(1.0, friction=0.5), steps=2000)
     assert ratio >= 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="no guard sees a particle pass through a wall: a wall "
+                   "is one-sided and the domain of the lab stages extends beyond the walls")
+def test_a_disk_through_a_wall_is_stopped():
+    """A disk moving 4 radii per step (10 m/s, kn 1e5, dt = dt_c) jumps over the floor's
+    contact zone and lands behind it, inside a domain with a margin beyond the walls: the
+    engine returns that state. The contact cannot be resolved at that step (it would last
+    less than one step), so the run should stop instead."""
+    out = probe(impact_with_margin(10.0, 1e5, 3.5 * R), 5, dt_factor=1.0)
+    assert not out.garbage, out.garbage
 
 
 def _cli_run(tmp_path, scene, *args):
