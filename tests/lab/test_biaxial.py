@@ -91,7 +91,9 @@ def test_wall_and_contact_stress_agree_at_saved_states(test_run):
         wall = np.array([0.5 * (fx[1] - fx[3]) / height, 0.5 * (fy[2] - fy[0]) / width])
         assert x1[1] == x0[1]  # the lateral walls are vertical
         mismatch = np.abs(contact / wall - 1)
-        assert mismatch.max() <= 0.03, (name, mismatch)
+        # measured 0.37 % at most; 2.0 % with biaxial.damp_fluctuations=false, whose damping
+        # drag on the affine motion the walls carry and the contacts do not (docs/cli.md)
+        assert mismatch.max() <= 0.01, (name, mismatch)
         assert st.attrs["stress_mismatch"] == pytest.approx(mismatch.max(), rel=1e-6)
 
 
@@ -110,9 +112,12 @@ def test_rate_from_the_target_inertial_number(test_run, biaxial_sample):
 def test_mobilized_friction_of_disks_in_the_known_range(test_run):
     # 2D assemblies of frictional disks (mu = 0.5, no rolling resistance) give a
     # steady-state sin(phi) of about 0.25-0.45 (Estrada et al. 2008, PRE 78 021301: q/p ~0.3;
-    # Kruyt and Rothenburg 2006, about 22 degrees), i.e. 14 to 27 degrees
+    # Kruyt and Rothenburg 2006, about 22 degrees), i.e. 14 to 27 degrees, and a peak of
+    # about 20 to 26 degrees for a dense packing (measured here: 23.3 peak, 20.9 residual;
+    # the default 2,247-disk specimen gives 18.7 / 16.0, below that band: docs/cli.md)
     ds, _ = test_run
     assert 14.0 <= ds.attrs["residual_friction_angle"] <= 27.0
+    assert 20.0 <= ds.attrs["peak_friction_angle"] <= 26.0
     assert ds.attrs["peak_friction_angle"] >= ds.attrs["residual_friction_angle"]
     # dense sample: contracts then dilates
     assert ds["volumetric_strain"].values[-1] < 0
@@ -120,15 +125,49 @@ def test_mobilized_friction_of_disks_in_the_known_range(test_run):
 
 @pytest.mark.slow
 def test_rolling_resistance_raises_the_friction(test_run, biaxial_sample, tmp_path):
+    # measured: mu_r = 0.3 gives 36.0 / 34.2 degrees (peak / residual) against 23.3 / 20.9
+    # (about 90 s under load: the rolling springs lower the time step)
     ds, _ = test_run
     out = tmp_path / "rolling.nc"
     assert run_biaxial(biaxial_sample, out, ["contact.rolling_friction=0.3"]) == 0
     with xr.open_dataset(out) as rolling:
-        assert (rolling.attrs["residual_friction_angle"]
-                > ds.attrs["residual_friction_angle"] + 2.0)
+        for key in ("peak_friction_angle", "residual_friction_angle"):
+            assert rolling.attrs[key] > ds.attrs[key] + 5.0, key
+
+
+@pytest.fixture(scope="module")
+def clumped_sample(biaxial_sample, tmp_path_factory) -> str:
+    """The test sample with coarse aggregates of 5 to 15 mm (BS = 2 d) as rigid clumps: a
+    gradation of this small specimen's own, 60 % coarse."""
+    root = tmp_path_factory.mktemp("clumped")
+    gradation = root / "gradation.csv"
+    gradation.write_text("sieve_mm,passing_percent\n15,100\n10,75\n5,40\n2,0\n")
+    out = root / "clumped.nc"
+    assert cli.main(["-q", "clumps", biaxial_sample, *sets([f"clumps.gradation={gradation}",
+                     "clumps.bs_ratio=2"]), "--out", str(out)]) == 0
+    return str(out)
 
 
 @pytest.mark.slow
+def test_clumps_raise_the_friction(test_run, clumped_sample, tmp_path):
+    # measured: 16 clumps (59 % coarse, 135 bodies of 288 disks) give 43.0 / 29.9 degrees
+    # (peak / residual) against 23.3 / 20.9 for the disks alone
+    ds, _ = test_run
+    with xr.open_dataset(clumped_sample) as sample:
+        assert int(sample.attrs["clumps"]) >= 10 and sample.attrs["coarse_fraction"] > 0.4
+    out = tmp_path / "clumped_biaxial.nc"
+    assert run_biaxial(clumped_sample, out) == 0
+    with xr.open_dataset(out) as clumped:
+        assert clumped.attrs["bodies"] < clumped.attrs["particles"]
+        for key in ("peak_friction_angle", "residual_friction_angle"):
+            assert clumped.attrs[key] > ds.attrs[key] + 2.0, key
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="a 288-disk specimen (12 disks wide) is too small: its "
+                   "peak moved by -7.3 % between I = 2.5e-4 and 1.25e-4 (115.5 and 107.1 kPa), "
+                   "the plateau mean by 10 %; the default 2,247-disk specimen moved by -0.1 % "
+                   "(94.25 and 94.16 kPa, docs/cli.md)")
 def test_halving_the_strain_rate_keeps_the_peak(test_run, biaxial_sample, tmp_path):
     ds, _ = test_run
     half = 0.5 * ds.attrs["target_inertial_number"]
