@@ -164,11 +164,10 @@ def test_clumps_raise_the_friction(test_run, clumped_sample, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="a 288-disk specimen (12 disks wide) is too small: its "
-                   "peak moved by -7.3 % between I = 2.5e-4 and 1.25e-4 (115.5 and 107.1 kPa), "
-                   "the plateau mean by 10 %; the default 2,247-disk specimen moved by -0.1 % "
-                   "(94.25 and 94.16 kPa, docs/cli.md)")
 def test_halving_the_strain_rate_keeps_the_peak(test_run, biaxial_sample, tmp_path):
+    # measured on this sample: 130.8 and 131.9 kPa (+0.85 %); the default 2,247-disk
+    # specimen: 94.25 and 94.16 kPa (-0.1 %). At 288 disks the check depends on the sample:
+    # one prepared by an earlier preparation moved by -7.3 % (115.5, 107.1 kPa; docs/cli.md)
     ds, _ = test_run
     half = 0.5 * ds.attrs["target_inertial_number"]
     out = tmp_path / "half.nc"
