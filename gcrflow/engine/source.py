@@ -3,8 +3,12 @@
 Numba's ``cache=True`` invalidates a function's cache only when the function's own file
 changes, not when a function it calls (in another file) does; a stale cache would then run
 old physics. Keying the cache directory by the hash of every engine source file makes any
-edit start a fresh cache. Numba writes cache files atomically (a temporary file, then a
-rename), so several processes may fill the same directory at once.
+edit start a fresh cache. Numba writes each cache file atomically (a temporary file, then a
+rename), but its index is read, extended and rewritten per function: processes compiling
+different specialisations of one function at the same moment have been seen to leave a cache
+that crashes the next process (a segfault in the first compiled call). Until compilation is
+serialised, clear ``~/.cache/gcrflow/numba`` (or give each job its own ``GCRFLOW_CACHE_DIR``)
+if that happens.
 """
 
 from __future__ import annotations
