@@ -71,6 +71,14 @@ class PrepareError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 
+def _bidisperse_diameters(sample: dict) -> tuple[float, float]:
+    """Small and large diameter of the bidisperse distribution: ratio ``sample.size_ratio``,
+    number mean ``sample.base_diameter``."""
+    d, ratio = float(sample["base_diameter"]), float(sample["size_ratio"])
+    small = 2.0 * d / (1.0 + ratio)
+    return small, ratio * small
+
+
 def requested_diameters(config: dict) -> np.ndarray:
     """The diameters the sample is built from (before the common scale factor), drawn from
     ``seed``: uniform in ``d (1 +- p)`` or bidisperse (``sample.distribution``), as many as fill
@@ -82,11 +90,10 @@ def requested_diameters(config: dict) -> np.ndarray:
     fraction = 1.0 - float(p["target_porosity"])
     rng = np.random.default_rng(int(config["seed"]))
     if s.get("distribution", "uniform") == "bidisperse":
-        ratio = float(s["size_ratio"])
-        small = 2.0 * d / (1.0 + ratio)  # number mean of small and large is d
-        mean_area = math.pi * (small / 2) ** 2 * (1.0 + ratio**2) / 2.0
+        small, large = _bidisperse_diameters(s)
+        mean_area = math.pi * (small / 2) ** 2 * (1.0 + float(s["size_ratio"]) ** 2) / 2.0
         n = max(2, 2 * int(round(0.5 * fraction * area / mean_area)))
-        sizes = np.repeat([small, ratio * small], n // 2)
+        sizes = np.repeat([small, large], n // 2)
         return sizes[rng.permutation(n)]
     mean_area = math.pi * (d / 2) ** 2 * (1.0 + poly**2 / 3.0)
     n = max(2, int(round(fraction * area / mean_area)))
@@ -136,8 +143,7 @@ def _check_sizes(config: dict) -> None:
     s = config["sample"]
     d = float(s["base_diameter"])
     if s.get("distribution", "uniform") == "bidisperse":
-        ratio = float(s["size_ratio"])
-        largest = 2.0 * d * ratio / (1.0 + ratio)
+        largest = _bidisperse_diameters(s)[1]
     else:
         largest = d * (1.0 + float(s["polydispersity"]))
     side = min(float(s["width"]), float(s["height"]))
