@@ -1,18 +1,25 @@
-"""The engine's source hash, and a Numba cache directory keyed by it.
+"""The engine's source hash, a Numba cache directory keyed by it, and a lock that makes the
+cache safe to fill from several processes at once.
 
 Numba's ``cache=True`` invalidates a function's cache only when the function's own file
 changes, not when a function it calls (in another file) does; a stale cache would then run
 old physics. Keying the cache directory by the hash of every engine source file makes any
-edit start a fresh cache. Numba writes each cache file atomically (a temporary file, then a
-rename), but its index is read, extended and rewritten per function: processes compiling
-different specialisations of one function at the same moment have been seen to leave a cache
-that crashes the next process (a segfault in the first compiled call). Until compilation is
-serialised, clear ``~/.cache/gcrflow/numba`` (or give each job its own ``GCRFLOW_CACHE_DIR``)
-if that happens.
+edit start a fresh cache.
+
+Numba writes each cache file atomically (a temporary file, then a rename), but it adds an
+entry by reading the function's index, picking the first free data-file number, rewriting the
+index and then the data file. Two processes compiling different specialisations of one
+function at the same moment (parallel Snakemake jobs do exactly that) both pick number 1: the
+index keeps one signature, the data file the other's machine code, and the next process that
+loads it crashes. :func:`serialise_cache_writes` makes that read-pick-write sequence hold an
+exclusive ``flock`` on ``<index>.lock``, so concurrent writers queue; readers need no lock,
+since every file they read is replaced atomically.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import os
@@ -49,13 +56,54 @@ def cache_directory() -> Path:
     return Path(base) / "numba" / source_hash().split(":")[1][:16]
 
 
+@contextlib.contextmanager
+def exclusive_file_lock(path: str):
+    """Hold an exclusive ``flock`` on ``path`` (created if missing) for the ``with`` block."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+def serialise_cache_writes() -> None:
+    """Make Numba's cache-entry save hold a per-function file lock (see the module docstring).
+
+    Idempotent; affects every Numba cache written by this process, which is only safer.
+    """
+    from numba.core import caching
+
+    cache_file = caching.IndexDataCacheFile
+    if getattr(cache_file.save, "_gcrflow_locked", False):
+        return
+    unlocked_save = cache_file.save
+
+    @functools.wraps(unlocked_save)
+    def locked_save(self, key, data):
+        try:
+            lock = exclusive_file_lock(self._index_path + ".lock")
+            lock.__enter__()
+        except OSError:  # a cache directory we cannot lock in: Numba's own behaviour
+            return unlocked_save(self, key, data)
+        try:
+            return unlocked_save(self, key, data)
+        finally:
+            lock.__exit__(None, None, None)
+
+    locked_save._gcrflow_locked = True
+    cache_file.save = locked_save
+
+
 def configure_numba_cache() -> None:
-    """Point Numba's cache at :func:`cache_directory`, unless ``NUMBA_CACHE_DIR`` is set.
+    """Point Numba's cache at :func:`cache_directory`, unless ``NUMBA_CACHE_DIR`` is set, and
+    serialise cache writes across processes.
 
     Must run before the engine's kernels are decorated (``gcrflow.engine`` does it first).
     """
     import numba
 
+    serialise_cache_writes()
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
     directory = cache_directory()
