@@ -648,14 +648,15 @@ def _add_study_parsers(sub) -> None:
     p.set_defaults(func=cmd_crate)
 
     p = sub.add_parser(
-        "export", help="a saved state as VTK files for ParaView (meshio)",
-        description="Write STATE.nc as OUT.vtu (disks: radius, velocity, omega, clump), "
-                    "OUT_contacts.vtu (contact forces) and OUT_walls.vtu.")
+        "export", help="a saved state as VTK PolyData files for ParaView",
+        description="Write STATE.nc as VTK XML PolyData: OUT.vtp (disks: radius, velocity, "
+                    "omega, net contact force, clump), OUT_contacts.vtp (contact lines: normal "
+                    "and shear force) and OUT_walls.vtp.")
     p.add_argument("state", metavar="STATE.nc", help="a scene or saved state")
     p.add_argument("--vtk", action="store_true", required=True,
                    help="VTK output (the one format for now)")
-    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.vtu",
-                   help="particles file; the contacts and walls go beside it")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.vtp",
+                   help="particles file (.vtp); the contacts and walls go beside it")
     p.set_defaults(func=cmd_export)
 
 
@@ -751,13 +752,13 @@ def cmd_crate(args, argv) -> int:
 
 
 def cmd_export(args, argv) -> int:
-    from gcrflow.io.scene import SceneError, open_scene_dataset
+    from gcrflow.io.scene import open_scene_dataset
     from gcrflow.io.vtk import export_vtk
 
     try:
         ds = open_scene_dataset(args.state)
         paths = export_vtk(ds, args.out, source=args.state)
-    except SceneError as exc:
+    except ValueError as exc:  # a bad state (SceneError) or file name
         raise CLIError(str(exc)) from None
     except OSError as exc:
         raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None

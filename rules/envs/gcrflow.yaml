@@ -14,7 +14,7 @@ dependencies:
   - pyyaml>=6.0
   - jsonschema>=4.0
   - jinja2>=3.1
-  - meshio>=5.3
+  - vtk-base>=9.1
   - snakemake-minimal>=8.0
   - pip
   - pip:

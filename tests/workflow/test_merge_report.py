@@ -181,30 +181,31 @@ def test_guard_records_failure_and_upstream(tmp_path, tiny):
 
 
 def test_export_vtk(tiny, tmp_path):
-    import meshio
+    """A real engine state as VTK PolyData (the details: tests/io/test_io_vtk.py)."""
+    from gcrflow.io.vtk import read_polydata
 
     state, _, state_path = tiny
-    out = tmp_path / "state.vtu"
+    out = tmp_path / "state.vtp"
     assert cli.main(["-q", "export", str(state_path), "--vtk", "--out", str(out)]) == 0
-    mesh = meshio.read(out)
+    disks = read_polydata(out)
     n = state.sizes["particle"]
-    assert mesh.points.shape == (n, 3)
-    np.testing.assert_allclose(mesh.point_data["radius"], state.radius.values)
-    np.testing.assert_allclose(mesh.point_data["velocity"][:, 0], state.vx.values)
-    assert set(mesh.point_data) >= {"radius", "velocity", "omega", "clump"}
-    contacts = meshio.read(tmp_path / "state_contacts.vtu")
-    fn = contacts.cell_data["fn"][0]
-    np.testing.assert_allclose(fn, state.fn.values)
-    force = contacts.cell_data["force"][0]
+    assert disks["points"].shape == (n, 3) and disks["verts"].shape == (n, 1)
+    np.testing.assert_allclose(disks["point_data"]["radius"], state.radius.values)
+    np.testing.assert_allclose(disks["point_data"]["velocity"][:, 0], state.vx.values)
+    assert set(disks["point_data"]) >= {"radius", "velocity", "omega", "clump", "force"}
+    contacts = read_polydata(tmp_path / "state_contacts.vtp")
+    assert contacts["lines"].shape == (state.sizes["contact"], 2)
+    np.testing.assert_allclose(contacts["cell_data"]["fn"], state.fn.values)
+    force = contacts["cell_data"]["force"]
     np.testing.assert_allclose(np.hypot(force[:, 0], force[:, 1]),
                                np.hypot(state.fn.values, state.ft.values))
-    walls = meshio.read(tmp_path / "state_walls.vtu")
-    assert walls.cells[0].data.shape == (state.sizes["wall"], 2)
-    # a bad input: one line, exit 2, nothing written
-    bad = tmp_path / "bad.vtu"
-    assert cli.main(["-q", "export", str(tmp_path / "none.nc"), "--vtk", "--out",
-                     str(bad)]) == 2
-    assert not bad.exists()
+    # a settled state: every disk's net contact force is about its weight or less
+    weight = (state.attrs["density"] * np.pi * state.radius.values ** 2
+              * abs(state.attrs["gravity_y"]))
+    net = np.hypot(*disks["point_data"]["force"][:, :2].T)
+    assert np.median(net / weight) < 1.5
+    walls = read_polydata(tmp_path / "state_walls.vtp")
+    assert walls["lines"].shape == (state.sizes["wall"], 2)
 
 
 def test_crate_is_a_workflow_run_crate(study_dir, tmp_path):

@@ -31,25 +31,38 @@ def test_lint_is_clean(tmp_path):
     assert "Lints for" not in proc.stdout + proc.stderr
 
 
+def expected_job_counts(table: Path, overrides: list[str] | None = None) -> dict[str, int]:
+    """The jobs of a study, from its sweep table and the config (``params/config.yaml`` with
+    ``overrides``): per run 2 prepare, 2 clumps (if clumped), one biaxial per confinement,
+    one cbr, one analyze per saved state analysed; then study_config, merge, report, crate."""
+    from gcrflow.config import load_config
+    from gcrflow.io.study import clumped, load_study
+
+    study = load_config(None, overrides or [])["study"]
+    rows = load_study(table).to_dict("records")
+    runs, with_clumps = len(rows), sum(clumped(row) for row in rows)
+    n_conf = len(study["confining"])
+    counts = {"study_config": 1, "prepare": 2 * runs, "clumps": 2 * with_clumps,
+              "biaxial": n_conf * runs, "cbr": runs,
+              "analyze": (n_conf * len(study["biaxial_states"]) + len(study["cbr_states"]))
+              * runs, "merge": 1, "report": 1, "crate": 1, "all": 1}
+    counts = {rule: n for rule, n in counts.items() if n}
+    counts["total"] = sum(counts.values())
+    return counts
+
+
 def test_paper_study_dry_run_job_counts(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--cores", "2", "--config", "study={name: paper}")
     assert proc.returncode == 0, proc.stderr
-    counts = _job_counts(proc.stdout)
-    # params/study_paper.tsv: 6 sizes without clumps, 7 BS ratios and 4 frictions with them,
-    # x 3 replicates; per run 2 prepare, 2 clumps (if any), 3 biaxial, 1 cbr, 3 + 1 analyze
-    plain, clumped = 18, 33
-    runs = plain + clumped
-    assert counts == {"study_config": 1, "prepare": 2 * runs, "clumps": 2 * clumped,
-                      "biaxial": 3 * runs, "cbr": runs, "analyze": 4 * runs, "merge": 1,
-                      "report": 1, "crate": 1, "all": 1,
-                      "total": 10 * runs + 2 * clumped + 5}
+    expected = expected_job_counts(ROOT / "params" / "study_paper.tsv", ["study.name=paper"])
+    assert _job_counts(proc.stdout) == expected
+    assert expected["clumps"] > 0 and expected["biaxial"] >= 3 * expected["cbr"]
 
 
 def test_quick_study_is_the_default_target(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--cores", "2")
     assert proc.returncode == 0, proc.stderr
-    counts = _job_counts(proc.stdout)
-    assert counts["prepare"] == 4 and counts["biaxial"] == 6 and counts["report"] == 1
+    assert _job_counts(proc.stdout) == expected_job_counts(ROOT / "params" / "study_quick.tsv")
 
 
 def test_bad_config_is_refused_naming_the_key(tmp_path):
