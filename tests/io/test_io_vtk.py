@@ -6,14 +6,11 @@ input is refused with exit 2 and nothing written."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from gcrflow import cli
 from gcrflow.engine import Material, Scene, Walls
 from gcrflow.io.scene import scene_to_dataset, write_dataset
 from gcrflow.io.vtk import export_vtk, read_polydata
-
-pytest.importorskip("vtkmodules")
 
 
 def _state():
