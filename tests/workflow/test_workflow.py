@@ -76,6 +76,40 @@ def test_bad_config_is_refused_naming_the_key(tmp_path):
 
 
 
+def _head() -> str:
+    return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                          text=True, check=True).stdout.strip()
+
+
+def check_provenance(attrs: dict, workdir: Path, heads: set[str], started: str) -> None:
+    """The provenance attributes of datasets.md are all there and true: this checkout's commit
+    and engine hash, the config hash of the recorded config, the installed package versions,
+    every input's sha256 that of the file now on disk, a creation time within the run."""
+    import json
+
+    from gcrflow.io.provenance import (
+        PROVENANCE_KEYS,
+        config_hash,
+        engine_hash,
+        file_sha256,
+        package_versions,
+    )
+
+    missing = [k for k in PROVENANCE_KEYS if k not in attrs]
+    assert not missing, missing
+    assert attrs["git_commit"].removesuffix("-dirty") in heads, attrs["git_commit"]
+    assert attrs["engine_hash"] == engine_hash()
+    assert attrs["config_hash"] == config_hash(json.loads(attrs["config_json"]))
+    assert json.loads(attrs["package_versions"]) == package_versions()
+    inputs = json.loads(attrs["inputs"])
+    for entry in inputs:
+        path = Path(entry["path"])
+        assert entry["sha256"] == file_sha256(path if path.is_absolute() else workdir / path), \
+            entry
+    assert started <= attrs["created"] and float(attrs["wall_time_s"]) >= 0
+    assert attrs["command"].startswith("gcrflow ")
+
+
 #: the tiny study: two sizes (one with clumps, one without), one replicate, small specimens
 TINY_TABLE = (
     "base_diameter\tbs_ratio\tfriction\treplicate\tbiaxial:sample.width\tbiaxial:sample.height"
@@ -94,52 +128,104 @@ cbr:
 """
 
 
-@pytest.mark.slow
-def test_tiny_study_end_to_end(tmp_path):
-    """The whole workflow on a tiny study: the dataset's dimensions and names, its provenance
-    (the checkout's commit), the report in Chromium, the crate; a rerun has nothing to do."""
+def check_study(workdir: Path, study: str, confining: list[float], heads: set[str],
+                started: str) -> None:
+    """The products of the study ``study`` (table ``workdir/study_<study>.tsv``, study seed 0,
+    states ``peak`` and ``2.54mm``) run in ``workdir``: ``study.nc`` with the expected
+    dimensions, names and units, the provenance of every file present and true (``heads``:
+    the checkout's commits during the run, ``started``: its start time), the report rendered
+    in Chromium with every figure loaded, the crate."""
     import json
 
     import xarray as xr
     from browser import check_report
 
+    from gcrflow.io.provenance import engine_hash
+    from gcrflow.io.study import load_study, run_files, run_id, run_seed
+
+    with xr.open_dataset(workdir / "results" / "study.nc") as ds:
+        ds = ds.load()
+    rows = load_study(workdir / f"study_{study}.tsv").to_dict("records")
+    clumped = [row["bs_ratio"] > 0 for row in rows]
+    roles = list(run_files(".", confining, ["peak"], ["2.54mm"], any(clumped)))
+    assert dict(ds.sizes) == {"run": len(rows), "file": len(roles),
+                              "confining": len(confining), "biaxial_state": 1, "cbr_state": 1,
+                              "bin": 36, "strain": 101, "penetration": 101}
+    assert ds.file.values.tolist() == roles
+    assert ds.run_id.values.tolist() == [run_id(row) for row in rows]
+    assert ds.base_diameter.values.tolist() == [row["base_diameter"] for row in rows]
+    assert ds.bs_ratio.values.tolist() == [row["bs_ratio"] for row in rows]
+    assert ds.seed.values.tolist() == [run_seed(0, row) for row in rows]
+    assert ds.confining.values.tolist() == confining
+    assert ds.status.values.tolist() == [0] * len(rows), ds.error.values
+    dims = {"peak_friction_angle": ("run", "confining"), "peak_deviator_stress":
+            ("run", "confining"), "coordination_number": ("run", "confining", "biaxial_state"),
+            "fabric_a": ("run", "confining", "biaxial_state"),
+            "force_a_n": ("run", "confining", "biaxial_state"),
+            "force_a_t": ("run", "confining", "biaxial_state"), "cbr": ("run",),
+            "cbr_coordination_number": ("run", "cbr_state"), "mc_friction_angle": ("run",),
+            "contact_normal_pdf": ("run", "confining", "biaxial_state", "bin"),
+            "curve_deviator_stress": ("run", "confining", "strain"),
+            "curve_volumetric_strain": ("run", "confining", "strain"),
+            "curve_piston_pressure": ("run", "penetration")}
+    for name, want in dims.items():
+        assert name in ds and ds[name].dims == want, (name, ds[name].dims if name in ds else None)
+        assert np.isfinite(ds[name].values).all() if not name.startswith("curve_") \
+            else np.isfinite(ds[name].values).any(), name
+        assert "units" in ds[name].attrs, name
+    assert np.isfinite(ds.coarse_fraction.values).tolist() == clumped
+
+    # provenance: present and true on every file of every run and on the study dataset
+    engine = engine_hash()
+    for r, row in enumerate(rows):
+        for path in run_files(workdir / "results" / study / "runs" / run_id(row),
+                              confining, ["peak"], ["2.54mm"], clumped[r]).values():
+            with xr.open_dataset(path) as part:
+                attrs = dict(part.attrs)
+            check_provenance(attrs, workdir, heads, started)
+            assert int(attrs["seed"]) == run_seed(0, row), path
+            if path.stem.startswith("analyze_"):  # its config is the analysis' own
+                continue
+            sample = json.loads(attrs["config_json"])["sample"]
+            assert sample["base_diameter"] == row["base_diameter"], path
+            # the table's columns scoped to the geometry reached the stage
+            geometry = "cbr" if "cbr" in path.stem else "biaxial"
+            for col, value in row.items():
+                if col.startswith(f"{geometry}:sample."):
+                    assert sample[col.split(".", 1)[1]] == value, (path, col)
+            k = roles.index(path.stem)
+            assert ds.file_git_commit.values[r, k] == attrs["git_commit"]
+            assert ds.file_engine_hash.values[r, k] == engine
+            assert ds.file_config_hash.values[r, k] == attrs["config_hash"]
+    check_provenance(ds.attrs, workdir, heads, started)
+    config = json.loads(ds.attrs["config_json"])
+    assert config["study"] == study and config["confining"] == confining
+
+    report = workdir / "reports" / "study.html"
+    check = check_report(report, workdir, "report_tiny_study")
+    figures = sorted((workdir / "reports" / "figures").glob("*.png"))
+    assert len(figures) >= 10 and check["images"] == len(figures)
+    assert check["broken"] == [] and check["console"] == []
+    meta = json.loads((workdir / "results" / "crate" / "ro-crate-metadata.json").read_text())
+    assert any(e.get("@type") == "CreateAction" for e in meta["@graph"])
+
+
+@pytest.mark.slow
+def test_tiny_study_end_to_end(tmp_path):
+    """The whole workflow on a tiny study: the dataset's dimensions and names, its provenance
+    (the checkout's commit), the report in Chromium, the crate; a rerun has nothing to do."""
+    from gcrflow.io.provenance import utc_now
+
     (tmp_path / "study_tiny.tsv").write_text(TINY_TABLE)
     overlay = tmp_path / "tiny.yaml"
     overlay.write_text(TINY_CONFIG.format(table=tmp_path / "study_tiny.tsv"))
+    started = utc_now()
+    heads = {_head()}
     proc = _snakemake(tmp_path, "--cores", "2", "--configfile", str(overlay), timeout=3000)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+    heads.add(_head())  # a shared checkout may get a commit during the run
 
-    with xr.open_dataset(tmp_path / "results" / "study.nc") as ds:
-        ds = ds.load()
-    assert ds.sizes["run"] == 2 and ds.sizes["confining"] == 2
-    assert ds.base_diameter.values.tolist() == [0.0025, 0.003]
-    assert ds.status.values.tolist() == [0, 0], ds.error.values
-    for name in ("peak_friction_angle", "peak_deviator_stress", "coordination_number",
-                 "fabric_a", "force_a_n", "force_a_t", "cbr", "mc_friction_angle",
-                 "contact_normal_pdf", "curve_deviator_stress", "curve_piston_pressure"):
-        assert name in ds and np.isfinite(ds[name].values).any(), name
-    assert np.isfinite(ds.coarse_fraction.values[0]) and np.isnan(ds.coarse_fraction.values[1])
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                          text=True, check=True).stdout.strip()
-    commits = {str(c) for c, s in zip(ds.file_git_commit.values.ravel(),
-                                      ds.file_status.values.ravel(), strict=True) if not s}
-    commits.discard("")
-    assert commits and all(c.removesuffix("-dirty") == head for c in commits)
-    assert ds.attrs["git_commit"].removesuffix("-dirty") == head
-    config = json.loads(ds.attrs["config_json"])
-    assert config["study"] == "tiny" and config["confining"] == [1e5, 2e5]
-    # each run's stages ran with its derived seed
-    sample = xr.open_dataset(next((tmp_path / "results" / "tiny" / "runs").glob(
-        "base_diameter~0.003_*/prepare_biaxial.nc")))
-    assert int(sample.attrs["seed"]) == int(ds.seed.values[1])
-    assert json.loads(sample.attrs["config_json"])["sample"]["width"] == 0.03
-    sample.close()
-
-    report = tmp_path / "reports" / "study.html"
-    check = check_report(report, tmp_path, "report_tiny_study")
-    assert check["images"] >= 8 and check["broken"] == [] and check["console"] == []
-    meta = json.loads((tmp_path / "results" / "crate" / "ro-crate-metadata.json").read_text())
-    assert any(e.get("@type") == "CreateAction" for e in meta["@graph"])
+    check_study(tmp_path, "tiny", [1e5, 2e5], heads, started)
 
     proc = _snakemake(tmp_path, "-n", "--cores", "2", "--configfile", str(overlay))
     assert "Nothing to be done" in proc.stdout + proc.stderr
