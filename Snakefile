@@ -1,7 +1,8 @@
 # gcrflow study workflow (docs/workflow.md). Rules stay thin: each calls one gcrflow command.
 #
 #   snakemake --cores 2                                  # the quick study (README)
-#   snakemake --cores 2 --config 'study={name: paper}'   # the paper's full sweep
+#   snakemake --cores 2 --config 'study={name: paper}'   # the paper study, sized for 2 cores
+#   (study={name: paper_full}: the full sweep, for a cluster)
 #   snakemake --profile profiles/slurm --config 'study={name: paper}'   # on a SLURM cluster
 #
 # params/config.yaml is validated against params/schema/config.schema.json (defaults filled
@@ -16,6 +17,12 @@ min_version("8.0")
 
 
 configfile: os.path.join(workflow.basedir, "params", "config.yaml")
+# a study may carry its own settings (params/study_<name>.yaml, e.g. the paper study's one
+# confinement); what the command line gives (--config, --configfile) still wins
+STUDY_SETTINGS = os.path.join(workflow.basedir, "params",
+                              f"study_{config['study']['name']}.yaml")
+if os.path.exists(STUDY_SETTINGS):
+    workflow.configfile(STUDY_SETTINGS)
 
 
 validate(config, "params/schema/config.schema.json")
@@ -31,7 +38,7 @@ include: "rules/demo.smk"
 
 rule all:
     input:
-        "results/study.nc",
-        "reports/study.html",
-        "results/crate/ro-crate-metadata.json",
+        STUDY_NC,
+        REPORT_HTML,
+        f"{CRATE}/ro-crate-metadata.json",
     default_target: True

@@ -30,6 +30,13 @@ RUN_DIR = f"{RUNS_DIR}/{{run}}"
 LOGS = f"results/{STUDY}/logs/{{run}}"
 BENCH = f"results/{STUDY}/benchmarks/{{run}}"
 STUDY_CONFIG = f"results/{STUDY}/config.yaml"
+# the study's products: the quick (default) study's keep the plain names the docs use, any
+# other study's carry its name, so two studies in one checkout never overwrite each other
+PRODUCT = "study" if STUDY == "quick" else STUDY
+STUDY_NC = f"results/{PRODUCT}.nc"
+REPORT_HTML = f"reports/{PRODUCT}.html"
+REPORT_FIGURES = "reports/figures" if STUDY == "quick" else f"reports/{PRODUCT}_figures"
+CRATE = "results/crate" if STUDY == "quick" else f"results/{PRODUCT}_crate"
 ENGINE = engine_hash()  # engine changes rerun every stage (--rerun-triggers params)
 ENV = "envs/gcrflow.yaml"
 # every rule runs the gcrflow of this checkout, whatever else is installed

@@ -7,7 +7,7 @@ rule merge:
         table=STUDY_TABLE,
         runs=all_run_files(),
     output:
-        "results/study.nc",
+        STUDY_NC,
     log:
         f"results/{STUDY}/logs/merge.log",
     benchmark:
@@ -28,12 +28,12 @@ rule merge:
 
 rule report:
     input:
-        study="results/study.nc",
+        study=STUDY_NC,
         states=report_states(),
     output:
-        html="reports/study.html",
+        html=REPORT_HTML,
         figures=report(
-            directory("reports/figures"),
+            directory(REPORT_FIGURES),
             patterns=["{name}.png"],
             caption="../reports/caption.rst",
             category="Study",
@@ -62,10 +62,10 @@ rule crate:
     input:
         config=STUDY_CONFIG,
         table=STUDY_TABLE,
-        study="results/study.nc",
-        report="reports/study.html",
+        study=STUDY_NC,
+        report=REPORT_HTML,
     output:
-        "results/crate/ro-crate-metadata.json",
+        f"{CRATE}/ro-crate-metadata.json",
     log:
         f"results/{STUDY}/logs/crate.log",
     benchmark:
