@@ -32,6 +32,7 @@ from .coordination import contact_bodies, find_rattlers
 from .fabric import fabric_anisotropy_tensor
 from .forces import stress_force_fabric_ratio
 from .stress import love_weber_stress, principal_stresses
+from .zones import PISTON_DEPTH, WALL_BAND, specimen_zone, zone_shares
 
 __all__ = [
     "BIN_VARIABLES",
@@ -81,6 +82,15 @@ EXTRA_UNITS: dict[str, str] = {
     "sliding_mu": "1",
     "state_time": "s",
     "state_step": "1",
+    "zone_area_fraction": "1",
+    "zone_contact_fraction": "1",
+    "zone_strong_fraction": "1",
+    "zone_chain_fraction": "1",
+    "zone_force_fraction": "1",
+    "zone_broken_bond_fraction": "1",
+    "zone_broken_bonds": "1",
+    "zone_width": "m",
+    "zone_depth": "m",
 }
 
 def _source(ds: xr.Dataset, source) -> str:
@@ -123,6 +133,8 @@ def analyze_dataset(
     *,
     mu: float | None = None,
     source: str | os.PathLike | None = None,
+    piston_depth: float = PISTON_DEPTH,
+    wall_band: float = WALL_BAND,
 ) -> xr.Dataset:
     """Meso-analysis of the state in ``ds`` (module notes); returns a new dataset.
 
@@ -130,6 +142,8 @@ def analyze_dataset(
     ``friction`` attribute). Raises :class:`gcrflow.io.scene.SceneError` (a ``ValueError``)
     naming ``source`` (default: the file ``ds`` was read from), the variable or attribute and
     the bad value when ``ds`` is not a valid scene or has no (or a bad) contact list.
+    ``piston_depth`` (piston widths) and ``wall_band`` (specimen widths) size the zone of a
+    saved CBR or biaxial state (:mod:`gcrflow.analysis.zones`; attribute ``zone``).
     """
     src = _source(ds, source)
     scene = dataset_to_scene(ds, source=src)
@@ -164,6 +178,13 @@ def analyze_dataset(
     rattler = find_rattlers(ci, cj, clump)
     chains = force_chains(x, y, radius, ci, cj, fn, ft, nx, ny, clump=clump, cx=cx, cy=cy,
                           period=period)
+    zone = specimen_zone(scene.walls, ds.attrs, piston_depth=piston_depth, wall_band=wall_band)
+    b = scene.bonds
+    shares = zone_shares(zone, x, y, radius, ci, cj, fn, nx, ny, clump,
+                         contact_chain=chains.contact_chain,
+                         bond_broken=b.broken if b.count else None,
+                         break_x=b.break_x if b.count else None,
+                         break_y=b.break_y if b.count else None, cx=cx, cy=cy)
 
     extras = {
         "fabric_theta_tensor": fabric.theta,
@@ -187,6 +208,7 @@ def analyze_dataset(
         "sliding_mu": float(mu),
         "state_time": float(scene.time),
         "state_step": int(scene.step),
+        **shares,
     }
 
     bins = {name: np.asarray(res[name], np.float64) for name in BIN_VARIABLES}
@@ -205,6 +227,7 @@ def analyze_dataset(
     units = {name: ANALYZE_UNITS[name] for name in ANALYZE_KEYS if name not in BIN_VARIABLES}
     units.update(EXTRA_UNITS)
     attrs["attribute_units"] = json.dumps(units, separators=(",", ":"))
+    attrs["zone"] = zone.kind if zone is not None else "none"
     attrs["stress_convention"] = (
         "stress_ab = (1/area) sum_c F_a l_b over contacts between bodies and wall contacts; "
         "F = fn n + ft t the force of i on j, l the branch vector from i's body centre to j's "

@@ -41,6 +41,16 @@ STATE_ATTRS = {
     "broken_bonds": ("1", "broken bonds"),
     "stress_ratio": ("1", "(s1 - s2) / (s1 + s2) of the Love-Weber stress"),
     "stress_force_fabric_ratio": ("1", "(a + a_n + a_t) / 2 (stress-force-fabric relation)"),
+    "zone_area_fraction": ("1", "area fraction of the zone (CBR: under the piston; biaxial: "
+                                "side-wall bands) in the specimen"),
+    "zone_contact_fraction": ("1", "fraction of the contacts between bodies inside the zone"),
+    "zone_strong_fraction": ("1", "fraction of the strong contacts (fn above the mean) inside "
+                                  "the zone"),
+    "zone_chain_fraction": ("1", "fraction of the force-chain contacts inside the zone"),
+    "zone_force_fraction": ("1", "fraction of the total normal force carried inside the zone"),
+    "zone_broken_bond_fraction": ("1", "fraction of the broken bonds that broke inside the "
+                                       "zone (NaN: none broken)"),
+    "zone_broken_bonds": ("1", "broken bonds that broke inside the zone"),
 }
 #: per-run attributes of the prepared biaxial sample (``gcrflow prepare``)
 SAMPLE_ATTRS = {
@@ -55,6 +65,7 @@ CLUMP_ATTRS = {
     "coarse_fraction": ("1", "area fraction of the coarse aggregates (clumps)"),
     "orientation_a": ("1", "anisotropy of the clumps' long axes"),
     "orientation_theta": ("degree", "principal direction of the clumps' long axes"),
+    "bonds": ("1", "contact bonds of the clumped sample (clumps.kind bonded; 0 rigid)"),
 }
 #: per (run, confining) attributes of the biaxial test (``gcrflow biaxial``)
 BIAXIAL_ATTRS = {

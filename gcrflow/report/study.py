@@ -314,6 +314,8 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
     ``report_run`` the run whose Mohr circles are drawn."""
     import jinja2
 
+    from gcrflow.report.findings import findings_figures, study_findings
+
     report_run = int(report_run) % study.sizes["run"]
     figs: dict[str, Figure | None] = {}
     for param in SWEEPS:
@@ -324,6 +326,8 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
     times = stage_times(study, benchmarks)
     figs["stage_times"] = _times_figure(times)
     figs.update(_state_figures(states))
+    findings = study_findings(study, lab)  # the Findings section (gcrflow.report.findings)
+    figs.update(findings_figures(findings))
     pngs = {name: _png(fig) for name, fig in figs.items() if fig is not None}
     images = {name: "data:image/png;base64," + base64.b64encode(data).decode()
               for name, data in pngs.items()}
@@ -338,6 +342,6 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
         images=images, sweeps={p: SWEEPS[p][0] for p in SWEEPS},
         states=[n for n in images if n.endswith(("_rose_diagram", "_force_chain_map"))],
         lab=lab_agreement(study, lab) if lab is not None else None, lab_source=lab_source,
-        times=times, report_run=str(study["run_id"].values[report_run]),
+        times=times, report_run=str(study["run_id"].values[report_run]), findings=findings,
     )
     return Report(html=html, figures=pngs)
