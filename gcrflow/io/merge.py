@@ -51,6 +51,8 @@ STATE_ATTRS = {
     "zone_broken_bond_fraction": ("1", "fraction of the broken bonds that broke inside the "
                                        "zone (NaN: none broken)"),
     "zone_broken_bonds": ("1", "broken bonds that broke inside the zone"),
+    "zone_depth": ("m", "depth of the zone (CBR: under the piston face; biaxial: specimen "
+                        "height)"),
 }
 #: per-run attributes of the prepared biaxial sample (``gcrflow prepare``)
 SAMPLE_ATTRS = {
