@@ -32,6 +32,7 @@ include: "rules/common.smk"
 include: "rules/sample.smk"
 include: "rules/lab.smk"
 include: "rules/analysis.smk"
+include: "rules/calibrate.smk"
 include: "rules/study.smk"
 include: "rules/demo.smk"
 

@@ -501,6 +501,15 @@ STAGES: tuple[Stage, ...] = (
           "sample.geometry=cbr) under a surcharge (method.md stage 4, ASTM D1883, "
           "docs/config.md: cbr.*, contact.*), write the pressure-penetration series and CBR "
           "to OUT.nc and the saved states to OUT_state_NAME.nc.", ("SAMPLE.nc",)),
+    Stage("calibrate", "gcrflow.lab.calibrate:calibrate",
+          "fit contact friction (then rolling friction) to the lab friction angle; predict CBR",
+          "Fit contact.friction and, when friction alone falls short, "
+          "contact.rolling_friction so that the biaxial test of BIAXIAL_SAMPLE.nc matches the "
+          "lab friction angle of calibrate.lab (bounded secant search, every evaluation cached "
+          "in calibrate.cache_dir, study runs in calibrate.seeds reused; docs/config.md: "
+          "calibrate.*), run the CBR test of CBR_SAMPLE.nc with the chosen parameters and write "
+          "the calibration path, the chosen parameters and every lab row's pass / fail / not "
+          "checked to OUT.nc.", ("BIAXIAL_SAMPLE.nc", "CBR_SAMPLE.nc")),
 )
 
 
@@ -580,6 +589,8 @@ STAGE_SUMMARY: dict[str, tuple[str, ...]] = {
     "biaxial": ("peak_deviator_stress", "peak_friction_angle", "residual_friction_angle",
                 "peak_axial_strain", "servo_max_error"),
     "cbr": ("cbr", "cbr_2_54", "cbr_5_08", "origin_correction", "piston_speed"),
+    "calibrate": ("calibrated_friction", "calibrated_rolling_friction",
+                  "calibrated_peak_friction_angle", "calibrated_error", "cbr"),
 }
 
 
@@ -630,6 +641,9 @@ def _add_study_parsers(sub) -> None:
                    help="Snakemake benchmark directory (run times and memory per stage)")
     p.add_argument("--run", type=_int_at_least(0), default=0, metavar="N",
                    help="run whose Mohr circles are drawn (default 0)")
+    p.add_argument("--calibration", nargs="?", default=None, metavar="CALIBRATION.nc",
+                   help="dataset of `gcrflow calibrate` for the Calibration section (none "
+                        "given: the section says the study has no calibration)")
     p.add_argument("--figures", type=Path, default=None, metavar="DIR",
                    help="also write every figure as DIR/NAME.png (DIR replaced)")
     p.add_argument("--out", type=_out_path, required=True, metavar="OUT.html",
@@ -715,11 +729,16 @@ def cmd_report(args, argv) -> int:
 
     study_path = _existing_file(args.study, "study dataset")
     states = [_existing_file(p, "state file") for p in args.states]
+    calibration = None
+    if args.calibration:
+        with xr.open_dataset(_existing_file(args.calibration, "calibration dataset")) as ds:
+            calibration = ds.load()
     try:
         lab = load_lab_table(args.lab) if Path(args.lab).is_file() else None
         with xr.open_dataset(study_path) as ds:
             report = study_report(ds.load(), states=states, lab=lab, lab_source=args.lab,
-                                  benchmarks=args.benchmarks, report_run=args.run)
+                                  benchmarks=args.benchmarks, report_run=args.run,
+                                  calibration=calibration, calibration_source=args.calibration)
     except (OSError, ValueError, KeyError) as exc:
         raise CLIError(f"report: {exc}") from None
     try:  # the page and the figures together, all or nothing

@@ -12,6 +12,7 @@ study:                   # what `snakemake` runs (docs/workflow.md)
   biaxial_states: [peak] # saved biaxial states given the meso-analysis
   cbr_states: [2.54mm]   # saved CBR states given the meso-analysis (under the piston)
   report_run: 0          # run whose states the report's roses and force-chain maps show
+  calibrate_run: null    # run the calibrate rule uses; null: first with bs_ratio 6, friction 0.5
 # Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
 # Missing keys take their schema default.
 sample:
@@ -58,3 +59,11 @@ cbr:
   max_penetration: 0.0127  # m
   surcharge: 2730.0      # Pa, the ASTM 4.54 kg surcharge
   save_states: [0.00254, 0.00508, end]
+calibrate:               # gcrflow calibrate (docs/cli.md): contact parameters fitted to the lab
+  lab: null              # lab table CSV; null: params/lab.csv
+  target: peak_friction_angle   # the fitted lab row (point kind), degree
+  tolerance: 1.0         # degree
+  max_evaluations: 6     # biaxial tests of the search (cached ones count, study seeds do not)
+  friction_min: 0.1      # contact.friction bounds
+  friction_max: 1.0
+  rolling_friction_max: 0.5  # then contact.rolling_friction up to this, at friction_max

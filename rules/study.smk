@@ -30,6 +30,7 @@ rule report:
     input:
         study=STUDY_NC,
         states=report_states(),
+        calibration=calibration_files(),
     output:
         html=REPORT_HTML,
         figures=report(
@@ -55,7 +56,7 @@ rule report:
     shell:
         "{params.gcrflow} report {input.study} --states {input.states} --lab {params.lab} "
         "--benchmarks {params.benchmarks} --figures {output.figures} --out {output.html} "
-        "> {log} 2>&1"
+        "--calibration {input.calibration} > {log} 2>&1"
 
 
 rule crate:

@@ -25,6 +25,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from gcrflow.analysis.figures import _new_figure
+from gcrflow.report.calibration import calibration_section
 
 __all__ = ["LabTableError", "Report", "load_lab_table", "lab_agreement", "study_report",
            "stage_times", "LAB_COLUMNS"]
@@ -307,11 +308,15 @@ def _runs_table(study: xr.Dataset) -> list[dict]:
 
 def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
                  lab: pd.DataFrame | None = None, lab_source: str | None = None,
-                 benchmarks: str | os.PathLike | None = None, report_run: int = 0) -> Report:
+                 benchmarks: str | os.PathLike | None = None, report_run: int = 0,
+                 calibration: xr.Dataset | None = None,
+                 calibration_source: str | None = None) -> Report:
     """The report page of ``study`` (module notes). ``states`` are the saved state files whose
     rose diagrams and force-chain maps are drawn; ``lab`` the lab table
     (:func:`load_lab_table`); ``benchmarks`` the workflow's benchmark directory;
-    ``report_run`` the run whose Mohr circles are drawn."""
+    ``report_run`` the run whose Mohr circles are drawn; ``calibration`` the dataset of
+    ``gcrflow calibrate`` (:mod:`gcrflow.report.calibration`), read from
+    ``calibration_source``."""
     import jinja2
 
     from gcrflow.report.findings import findings_figures, study_findings
@@ -325,6 +330,8 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
     figs["mohr_coulomb"] = _mohr_figure(study, report_run)
     times = stage_times(study, benchmarks)
     figs["stage_times"] = _times_figure(times)
+    calibration_part = calibration_section(calibration, calibration_source)
+    figs.update(calibration_part.figures)
     figs.update(_state_figures(states))
     findings = study_findings(study, lab)  # the Findings section (gcrflow.report.findings)
     figs.update(findings_figures(findings))
@@ -342,6 +349,7 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
         images=images, sweeps={p: SWEEPS[p][0] for p in SWEEPS},
         states=[n for n in images if n.endswith(("_rose_diagram", "_force_chain_map"))],
         lab=lab_agreement(study, lab) if lab is not None else None, lab_source=lab_source,
+        calibration=calibration_part.context,
         times=times, report_run=str(study["run_id"].values[report_run]), findings=findings,
     )
     return Report(html=html, figures=pngs)
