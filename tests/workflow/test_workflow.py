@@ -31,38 +31,60 @@ def test_lint_is_clean(tmp_path):
     assert "Lints for" not in proc.stdout + proc.stderr
 
 
-def expected_job_counts(table: Path, overrides: list[str] | None = None) -> dict[str, int]:
-    """The jobs of a study, from its sweep table and the config (``params/config.yaml`` with
-    ``overrides``): per run 2 prepare, 2 clumps (if clumped), one biaxial per confinement,
-    one cbr, one analyze per saved state analysed; then study_config, merge, report, crate."""
+def _dotted_items(node: dict, prefix: str = "") -> list[str]:
+    """A YAML mapping as ``--set`` items (``study.confining=[100000.0]``)."""
+    import json
+
+    items = []
+    for key, value in node.items():
+        if isinstance(value, dict):
+            items += _dotted_items(value, f"{prefix}{key}.")
+        else:
+            items.append(f"{prefix}{key}={json.dumps(value)}")
+    return items
+
+
+def expected_job_counts(study: str) -> dict[str, int]:
+    """The jobs of the study ``study``, from its sweep table ``params/study_<study>.tsv`` and
+    the config the Snakefile reads (``params/config.yaml``, then the study's settings
+    ``params/study_<study>.yaml`` if any): per run 2 prepare, 2 clumps (if clumped), one
+    biaxial per confinement, one cbr, one analyze per saved state analysed; then
+    study_config, merge, report, crate."""
+    import yaml
+
     from gcrflow.config import load_config
     from gcrflow.io.study import clumped, load_study
 
-    study = load_config(None, overrides or [])["study"]
-    rows = load_study(table).to_dict("records")
+    settings = ROOT / "params" / f"study_{study}.yaml"
+    overrides = [f"study.name={study}"]
+    if settings.is_file():
+        overrides += _dotted_items(yaml.safe_load(settings.read_text()) or {})
+    config = load_config(None, overrides)["study"]
+    rows = load_study(ROOT / "params" / f"study_{study}.tsv").to_dict("records")
     runs, with_clumps = len(rows), sum(clumped(row) for row in rows)
-    n_conf = len(study["confining"])
+    n_conf = len(config["confining"])
     counts = {"study_config": 1, "prepare": 2 * runs, "clumps": 2 * with_clumps,
               "biaxial": n_conf * runs, "cbr": runs,
-              "analyze": (n_conf * len(study["biaxial_states"]) + len(study["cbr_states"]))
+              "analyze": (n_conf * len(config["biaxial_states"]) + len(config["cbr_states"]))
               * runs, "merge": 1, "report": 1, "crate": 1, "all": 1}
     counts = {rule: n for rule, n in counts.items() if n}
     counts["total"] = sum(counts.values())
     return counts
 
 
-def test_paper_study_dry_run_job_counts(tmp_path):
-    proc = _snakemake(tmp_path, "-n", "--cores", "2", "--config", "study={name: paper}")
+@pytest.mark.parametrize("study", ["paper", "paper_full"])
+def test_paper_study_dry_run_job_counts(tmp_path, study):
+    proc = _snakemake(tmp_path, "-n", "--cores", "2", "--config", f"study={{name: {study}}}")
     assert proc.returncode == 0, proc.stderr
-    expected = expected_job_counts(ROOT / "params" / "study_paper.tsv", ["study.name=paper"])
+    expected = expected_job_counts(study)
     assert _job_counts(proc.stdout) == expected
-    assert expected["clumps"] > 0 and expected["biaxial"] >= 3 * expected["cbr"]
+    assert expected["clumps"] > 0 and expected["cbr"] > 1
 
 
 def test_quick_study_is_the_default_target(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--cores", "2")
     assert proc.returncode == 0, proc.stderr
-    assert _job_counts(proc.stdout) == expected_job_counts(ROOT / "params" / "study_quick.tsv")
+    assert _job_counts(proc.stdout) == expected_job_counts("quick")
 
 
 def test_bad_config_is_refused_naming_the_key(tmp_path):
@@ -128,6 +150,18 @@ cbr:
 """
 
 
+def products(workdir: Path, study: str) -> dict[str, Path]:
+    """The study's products as docs/workflow.md names them: ``results/study.nc``,
+    ``reports/study.html``, ``reports/figures``, ``results/crate`` for the quick study, the
+    study's name in their place for any other (``results/<name>.nc``, ...)."""
+    name = "study" if study == "quick" else study
+    figures = "figures" if study == "quick" else f"{name}_figures"
+    crate = "crate" if study == "quick" else f"{name}_crate"
+    return {"study": workdir / "results" / f"{name}.nc",
+            "report": workdir / "reports" / f"{name}.html",
+            "figures": workdir / "reports" / figures, "crate": workdir / "results" / crate}
+
+
 def check_study(workdir: Path, study: str, confining: list[float], heads: set[str],
                 started: str) -> None:
     """The products of the study ``study`` (table ``workdir/study_<study>.tsv``, study seed 0,
@@ -143,7 +177,8 @@ def check_study(workdir: Path, study: str, confining: list[float], heads: set[st
     from gcrflow.io.provenance import engine_hash
     from gcrflow.io.study import load_study, run_files, run_id, run_seed
 
-    with xr.open_dataset(workdir / "results" / "study.nc") as ds:
+    paths = products(workdir, study)
+    with xr.open_dataset(paths["study"]) as ds:
         ds = ds.load()
     rows = load_study(workdir / f"study_{study}.tsv").to_dict("records")
     clumped = [row["bs_ratio"] > 0 for row in rows]
@@ -201,12 +236,11 @@ def check_study(workdir: Path, study: str, confining: list[float], heads: set[st
     config = json.loads(ds.attrs["config_json"])
     assert config["study"] == study and config["confining"] == confining
 
-    report = workdir / "reports" / "study.html"
-    check = check_report(report, workdir, "report_tiny_study")
-    figures = sorted((workdir / "reports" / "figures").glob("*.png"))
+    check = check_report(paths["report"], workdir, f"report_{study}_study")
+    figures = sorted(paths["figures"].glob("*.png"))
     assert len(figures) >= 10 and check["images"] == len(figures)
     assert check["broken"] == [] and check["console"] == []
-    meta = json.loads((workdir / "results" / "crate" / "ro-crate-metadata.json").read_text())
+    meta = json.loads((paths["crate"] / "ro-crate-metadata.json").read_text())
     assert any(e.get("@type") == "CreateAction" for e in meta["@graph"])
 
 
@@ -229,3 +263,11 @@ def test_tiny_study_end_to_end(tmp_path):
 
     proc = _snakemake(tmp_path, "-n", "--cores", "2", "--configfile", str(overlay))
     assert "Nothing to be done" in proc.stdout + proc.stderr
+    # Snakemake's own report gathers every figure marked report()
+    smk_report = tmp_path / "reports" / "snakemake-report.html"
+    proc = _snakemake(tmp_path, "--configfile", str(overlay), "--report", str(smk_report))
+    assert proc.returncode == 0 and smk_report.is_file(), proc.stderr[-3000:]
+    text = smk_report.read_text(encoding="utf-8")
+    missing = [f.name for f in products(tmp_path, "tiny")["figures"].glob("*.png")
+               if f.name not in text]
+    assert not missing, missing
