@@ -6,6 +6,8 @@ no global backend switch) and returns it; saving is the caller's business (``fig
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
@@ -75,6 +77,7 @@ def force_chain_map(
     period: Period = None,
     max_linewidth: float = 4.0,
     title: str | None = None,
+    zone_rects: Sequence[tuple[float, float, float, float]] = (),
 ) -> Figure:
     """Map of contact forces: segments between disk centres, line width proportional to fn.
 
@@ -85,7 +88,8 @@ def force_chain_map(
     given. Disks are outlined when ``radius`` is given; broken bonds are marked with black
     crosses at (``broken_x``, ``broken_y``). Segments across a periodic boundary are drawn with
     their minimum-image length from disk i. The segment collection is ``fig.axes[0].collections``
-    entry labelled ``"contacts"``.
+    entry labelled ``"contacts"``. ``zone_rects`` (``(x0, x1, y0, y1)`` each, m; the zone of
+    :mod:`gcrflow.analysis.zones`) are outlined dashed blue.
     """
     x = np.asarray(x, np.float64).ravel()
     y = np.asarray(y, np.float64).ravel()
@@ -128,6 +132,9 @@ def force_chain_map(
     if broken_x is not None and broken_y is not None and np.size(broken_x):
         ax.plot(np.ravel(broken_x), np.ravel(broken_y), "x", color="k", ms=5, mew=1.2,
                 label="broken bonds")
+    for k, (zx0, zx1, zy0, zy1) in enumerate(zone_rects):
+        ax.plot([zx0, zx1, zx1, zx0, zx0], [zy0, zy0, zy1, zy1, zy0], "--", color="tab:blue",
+                lw=1.2, label="zone" if k == 0 else None)
     ax.set_aspect("equal")
     if x.shape[0]:
         px = np.concatenate([x, segs[:, 1, 0]])

@@ -282,5 +282,6 @@ def analysis_figures(
         broken_x=np.asarray(b.break_x)[broken] if b.count else None,
         broken_y=np.asarray(b.break_y)[broken] if b.count else None,
         period=period, title=f"contact forces: {name}",
+        zone_rects=zone.rects if (zone := specimen_zone(scene.walls, ds.attrs)) else (),
     )
     return {"rose_diagram": rose, "force_chain_map": chains}

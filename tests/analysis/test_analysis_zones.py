@@ -116,3 +116,12 @@ def test_analyze_dataset_reports_the_zone_of_a_biaxial_state():
     assert a["zone_area_fraction"] == pytest.approx(0.5)
     assert 0 < a["zone_contact_fraction"] < 1 and 0 <= a["zone_strong_fraction"] <= 1
     assert a["zone_width"] == pytest.approx(0.005) and a["zone_depth"] == pytest.approx(h)
+    # the force-chain map outlines the zone (two bands: two dashed rectangles)
+    from gcrflow.analysis.state import analysis_figures
+
+    fig = analysis_figures(ds.assign_attrs(confining=1e5), marked, source="box")
+    lines = fig["force_chain_map"].axes[0].get_lines()
+    dashed = [ln for ln in lines if ln.get_linestyle() == "--"]
+    assert len(dashed) == 2 and dashed[0].get_label() == "zone"
+    plain_fig = analysis_figures(ds, plain, source="box")["force_chain_map"]
+    assert not [ln for ln in plain_fig.axes[0].get_lines() if ln.get_linestyle() == "--"]
