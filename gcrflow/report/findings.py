@@ -13,8 +13,9 @@ the numbers it rests on and a verdict against the paper's statement.
    two means' seeds); undetermined where a size on the way has fewer than two replicates.
    **Same trend**: the Spearman rank correlation, over the sizes, of the mean peak friction
    angle with the mean ``a`` (and each one's least-squares slope against d); the two follow
-   the same trend when it is positive, or when both stay within the seed spread over the whole
-   sweep. The paper's "stable below 3.0 mm" agrees when d* reaches the largest swept size
+   the same trend when it is at least 0.5 (:data:`SAME_TREND_RHO`), or when both stay within
+   the seed spread over the whole sweep; opposite trends at -0.5 or below; in between not
+   determined. The paper's "stable below 3.0 mm" agrees when d* reaches the largest swept size
    below 3.0 mm for both friction and ``a``.
 2. *Breaking sieve* (:func:`bs_finding`): for each BS ratio of the clumped runs (at their most
    common base size and friction) the lab rows the study predicts (:func:`lab_agreement`):
@@ -70,6 +71,9 @@ PAPER = {
 PAPER_STABLE_BELOW = 3.0e-3  # m
 PAPER_BS_RATIO = 6.0
 
+#: |Spearman rho| of the friction and ``a`` means over the sizes from which a trend is common
+#: (rho >= this) or opposite (rho <= -this); between, no common trend is determined
+SAME_TREND_RHO = 0.5
 #: the quantities of the size finding: variable -> label
 SIZE_QUANTITIES = {
     "peak_friction_angle": "peak friction angle (deg)",
@@ -236,7 +240,8 @@ def size_finding(study: xr.Dataset, *, state: int = 0) -> Finding:
         trend, trend_why = NOT_DETERMINED, (f"{sizes.size} sizes: a rank correlation needs at "
                                             "least three with finite means (and not constant)")
     else:
-        trend = AGREES if rho > 0 else DISAGREES
+        trend = (AGREES if rho >= SAME_TREND_RHO else DISAGREES if rho <= -SAME_TREND_RHO
+                 else NOT_DETERMINED)
         trend_why = (f"Spearman rank correlation of the mean peak friction angle with the mean "
                      f"a over {sizes.size} sizes = {rho:.2f}; slopes {_fmt(f['slope'])} deg/mm "
                      f"and {_fmt(a['slope'])} /mm")

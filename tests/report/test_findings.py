@@ -236,3 +236,16 @@ def test_all_findings_and_figures():
     assert [f.verdict for f in findings] == [AGREES, AGREES, AGREES, AGREES]
     figs = findings_figures(findings)
     assert set(figs) == {"findings_size", "findings_bs", "findings_zones"}
+
+
+def test_size_uncorrelated_trends_not_determined():
+    """a rises only at 4.5 mm and falls back at 6 mm: rank correlation with the friction angle
+    below 0.5, no common trend determined."""
+    runs = size_sweep()
+    for r in runs:
+        d = round(r["d"] * 1e3, 1)
+        r["fabric_a"] = 0.2 + (0.05 if d == 0.8 else 0.1 if d == 4.5 else 0.0) + 0.01 * (
+            r["rep"] - 1) * 0.2
+    f = size_finding(study(runs))
+    assert f.verdict in (NOT_DETERMINED, DISAGREES)
+    assert "not determined" in f.answer.split("Same trend: ")[1][:20]
