@@ -44,12 +44,19 @@ def _dotted_items(node: dict, prefix: str = "") -> list[str]:
     return items
 
 
+def _calibrated(study: dict, rows: list[dict]) -> bool:
+    """Whether the study has a calibration run (docs/workflow.md): study.calibrate_run, or a
+    row at BS / d = 6 and friction 0.5."""
+    return study.get("calibrate_run") is not None or any(
+        float(row["bs_ratio"]) == 6.0 and float(row["friction"]) == 0.5 for row in rows)
+
+
 def expected_job_counts(study: str) -> dict[str, int]:
     """The jobs of the study ``study``, from its sweep table ``params/study_<study>.tsv`` and
     the config the Snakefile reads (``params/config.yaml``, then the study's settings
     ``params/study_<study>.yaml`` if any): per run 2 prepare, 2 clumps (if clumped), one
     biaxial per confinement, one cbr, one analyze per saved state analysed; then
-    study_config, merge, report, crate."""
+    study_config, calibrate (if the study has a calibration run), merge, report, crate."""
     import yaml
 
     from gcrflow.config import load_config
@@ -66,7 +73,8 @@ def expected_job_counts(study: str) -> dict[str, int]:
     counts = {"study_config": 1, "prepare": 2 * runs, "clumps": 2 * with_clumps,
               "biaxial": n_conf * runs, "cbr": runs,
               "analyze": (n_conf * len(config["biaxial_states"]) + len(config["cbr_states"]))
-              * runs, "merge": 1, "report": 1, "crate": 1, "all": 1}
+              * runs, "calibrate": int(_calibrated(config, rows)), "merge": 1, "report": 1,
+              "crate": 1, "all": 1}
     counts = {rule: n for rule, n in counts.items() if n}
     counts["total"] = sum(counts.values())
     return counts
