@@ -30,7 +30,7 @@ rule report:
     input:
         study=STUDY_NC,
         states=report_states(),
-        calibration=calibration_files(),
+        calibration=CALIBRATION_FILES,
     output:
         html=REPORT_HTML,
         figures=report(
