@@ -235,12 +235,12 @@ def test_a_study_run_on_the_same_sample_is_a_seed(one_evaluation, biaxial_sample
 @pytest.mark.slow
 def test_a_small_real_calibration_reaches_a_reachable_target(biaxial_sample, cbr_sample,
                                                              tmp_path):
-    """Three evaluations at most, towards a target between the angles at friction 0.2 and
-    0.5 of the tiny sample (measured: 23.3 deg at 0.5 when sheared to 5 %): the secant
-    inside the friction bracket."""
+    """Three evaluations at most, towards a target below the angle at friction 0.5 of the
+    tiny sample (measured: 23.3 deg when sheared to 5 %): down in friction, then the secant
+    inside the bracket."""
     lab = tmp_path / "lab.csv"
     lab.write_text("quantity,value,tolerance,kind,units,material,source\n"
-                   "peak_friction_angle,20,3,point,degree,test,tiny test target\n")
+                   "peak_friction_angle,15,3,point,degree,test,tiny test target\n")
     out = tmp_path / "cal.nc"
     assert _calibrate(biaxial_sample, cbr_sample, out, "biaxial.max_strain=0.03",
                       "calibrate.max_evaluations=3", "calibrate.tolerance=1.5",
@@ -250,10 +250,10 @@ def test_a_small_real_calibration_reaches_a_reachable_target(biaxial_sample, cbr
     phi = ds.peak_friction_angle.values
     assert ds.attrs["search_evaluations"] <= 3
     if ds.attrs["calibration_status"] == "reached":
-        assert abs(ds.attrs["calibrated_peak_friction_angle"] - 20) <= 1.5
+        assert abs(ds.attrs["calibrated_peak_friction_angle"] - 15) <= 1.5
     else:  # never a pretended pass: the best value and the reason
         assert ds.attrs["stop_reason"] in ("budget", "lower_bound", "resolution")
-    assert float(ds.friction[0]) == 0.5 and phi[0] > 20  # started above the target
+    assert float(ds.friction[0]) == 0.5 and phi[0] > 16.5  # started above the target
     assert (ds.friction.values < 0.5).any()  # and went down in friction only
     assert (ds.rolling_friction.values == 0).all()
 
