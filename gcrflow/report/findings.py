@@ -91,7 +91,8 @@ FRICTION, ANISOTROPY = "peak_friction_angle", "fabric_a"
 class Finding:
     """One finding: the paper's ``statement``, the measured ``answer`` (a sentence with its
     numbers), the ``verdict`` (agrees / disagrees / not determined) and its ``reason``, and the
-    ``rows`` of its detail table (list of dicts, the same keys in each)."""
+    ``rows`` of its detail table (list of dicts, the same keys in each); ``data`` what its
+    figure draws."""
 
     key: str
     title: str
@@ -101,6 +102,7 @@ class Finding:
     reason: str
     rows: list[dict] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    data: dict = field(default_factory=dict)
 
 
 def _fmt(v: float, f: str = "{:.3g}") -> str:
@@ -206,7 +208,7 @@ def size_finding(study: xr.Dataset, *, state: int = 0) -> Finding:
     if sizes.size < 2:
         return nd(f"{sizes.size} base size(s) among the finished runs with bs_ratio 0 (a size "
                   "sweep needs at least two)")
-    rows, per = [], {}
+    long, per = [], {}
     for name, label in SIZE_QUANTITIES.items():
         if name not in study:
             continue
@@ -220,7 +222,7 @@ def size_finding(study: xr.Dataset, *, state: int = 0) -> Finding:
                      "slope": _slope(sizes * 1e3, means),
                      "rho_d": _spearman(sizes, means)}
         for d, m, s, n in zip(sizes, means, sds, counts, strict=True):
-            rows.append({"quantity": label, "d_mm": d * 1e3, "replicates": int(n), "mean": m,
+            long.append({"quantity": label, "d_mm": d * 1e3, "replicates": int(n), "mean": m,
                          "spread": s})
     missing = [n for n in (FRICTION, ANISOTROPY) if n not in per]
     if missing:
@@ -272,8 +274,15 @@ def size_finding(study: xr.Dataset, *, state: int = 0) -> Finding:
               f"({trend_why}). Stable below {PAPER_STABLE_BELOW * 1e3:g} mm: {stab}.")
     reason = "; ".join([f"trend: {trend_why}", f"friction: {verdicts[0][1]}",
                         f"a: {verdicts[1][1]}"])
+    rows = []  # one row per size: mean +- seed spread of each quantity
+    for d in sizes:
+        at = [r for r in long if r["d_mm"] == d * 1e3]
+        row = {"d_mm": d * 1e3, "replicates": max(r["replicates"] for r in at)}
+        row.update({r["quantity"]: _fmt(r["mean"]) + (f" +- {_fmt(r['spread'])}" if np.isfinite(
+            r["spread"]) else "") for r in at})
+        rows.append(row)
     return Finding("size", title, PAPER["size"], answer, combined, reason, rows,
-                   notes + lines)
+                   notes + lines, {"long": long})
 
 
 def _score(entries: list[dict]) -> tuple[float, int, int, int]:
@@ -519,14 +528,16 @@ def findings_figures(findings: list[Finding]) -> dict:
     figs = {}
     by_key = {f.key: f for f in findings}
     size = by_key.get("size")
-    if size is not None and size.rows:
+    if size is not None and size.data.get("long"):
+        long = size.data["long"]
         labels = [SIZE_QUANTITIES[n] for n in (FRICTION, "residual_friction_angle", ANISOTROPY,
                                                "force_a_n", "force_a_t")]
-        labels = [lb for lb in labels if any(r["quantity"] == lb for r in size.rows)]
+        labels = [lb for lb in labels if any(r["quantity"] == lb for r in long)]
         fig = _new_figure((3.2 * len(labels), 3.0))
         axes = np.atleast_1d(fig.subplots(1, len(labels)))
+        fig.subplots_adjust(wspace=0.5)
         for ax, label in zip(axes, labels, strict=True):
-            rows = [r for r in size.rows if r["quantity"] == label]
+            rows = [r for r in long if r["quantity"] == label]
             ax.errorbar([r["d_mm"] for r in rows], [r["mean"] for r in rows],
                         yerr=[np.nan_to_num(r["spread"]) for r in rows], marker="o", capsize=3)
             ax.axvline(PAPER_STABLE_BELOW * 1e3, color="0.6", ls=":", lw=1)

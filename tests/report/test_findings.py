@@ -106,9 +106,11 @@ def test_size_flat_below_3mm_gives_that_size_and_agrees():
     assert "at 3 mm the change" in f.reason
     assert f.statement == PAPER["size"]
     # the table holds each size's mean and seed spread (sd of -0.2, 0, 0.2 = 0.2)
-    row = next(r for r in f.rows if r["quantity"].startswith("peak") and r["d_mm"] == 6.0)
+    row = next(r for r in f.data["long"] if r["quantity"].startswith("peak")
+               and r["d_mm"] == 6.0)
     assert row["mean"] == pytest.approx(38.0) and row["spread"] == pytest.approx(0.2)
     assert row["replicates"] == 3
+    assert f.rows[-1]["d_mm"] == 6.0 and f.rows[-1]["peak friction angle (deg)"] == "38 +- 0.2"
 
 
 def test_size_opposite_trends_disagree():
