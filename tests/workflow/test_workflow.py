@@ -140,14 +140,19 @@ def check_provenance(attrs: dict, workdir: Path, heads: set[str], started: str) 
     assert attrs["command"].startswith("gcrflow ")
 
 
+#: the columns of the test studies' tables: small specimens for every run
+STUDY_COLUMNS = ("base_diameter\tbs_ratio\tfriction\treplicate\tbiaxial:sample.width"
+                 "\tbiaxial:sample.height\tcbr:sample.width\tcbr:sample.height"
+                 "\tprep.target_porosity\n")
 #: the tiny study: two sizes (one with clumps, one without), one replicate, small specimens
-TINY_TABLE = (
-    "base_diameter\tbs_ratio\tfriction\treplicate\tbiaxial:sample.width\tbiaxial:sample.height"
-    "\tcbr:sample.width\tcbr:sample.height\tprep.target_porosity\n"
-    "0.0025\t3\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.21\n"
-    "0.003\t0\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.21\n")
-TINY_CONFIG = """study:
-  name: tiny
+TINY_TABLE = (STUDY_COLUMNS + "0.0025\t3\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.21\n"
+              "0.003\t0\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.21\n")
+#: the CI study: two sizes of base disks only (the clumps are the tiny study's), larger disks
+#: in the same specimens (about 100 to 250 disks each) at a porosity they reach
+CI_TABLE = (STUDY_COLUMNS + "0.0035\t0\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.24\n"
+            "0.0045\t0\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.24\n")
+STUDY_CONFIG = """study:
+  name: {name}
   table: {table}
   confining: [100000.0, 200000.0]
 biaxial:
@@ -156,6 +161,23 @@ cbr:
   piston_width: 0.02
   max_penetration: 0.006
 """
+
+
+def run_study(workdir: Path, name: str, table: str) -> tuple[Path, set[str], str]:
+    """Run the study ``name`` (sweep table text ``table``, the config of STUDY_CONFIG) through
+    Snakemake in ``workdir``; returns the config overlay, the checkout's commits during the
+    run and its start time."""
+    from gcrflow.io.provenance import utc_now
+
+    (workdir / f"study_{name}.tsv").write_text(table)
+    overlay = workdir / f"{name}.yaml"
+    overlay.write_text(STUDY_CONFIG.format(name=name, table=workdir / f"study_{name}.tsv"))
+    started = utc_now()
+    heads = {_head()}
+    proc = _snakemake(workdir, "--cores", "2", "--configfile", str(overlay), timeout=3000)
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+    heads.add(_head())  # a shared checkout may get a commit during the run
+    return overlay, heads, started
 
 
 def products(workdir: Path, study: str) -> dict[str, Path]:
@@ -190,7 +212,7 @@ def check_study(workdir: Path, study: str, confining: list[float], heads: set[st
         ds = ds.load()
     rows = load_study(workdir / f"study_{study}.tsv").to_dict("records")
     clumped = [row["bs_ratio"] > 0 for row in rows]
-    roles = list(run_files(".", confining, ["peak"], ["2.54mm"], any(clumped)))
+    roles = list(run_files(".", confining, ["peak"], ["2.54mm"], True))  # clumps_* included
     assert dict(ds.sizes) == {"run": len(rows), "file": len(roles),
                               "confining": len(confining), "biaxial_state": 1, "cbr_state": 1,
                               "bin": 36, "strain": 101, "penetration": 101}
@@ -252,21 +274,19 @@ def check_study(workdir: Path, study: str, confining: list[float], heads: set[st
     assert any(e.get("@type") == "CreateAction" for e in meta["@graph"])
 
 
+def test_small_study_end_to_end(tmp_path):
+    """The CI's run of the workflow end to end (about 2.5 min on 2 busy cores): every rule's
+    command on two runs, the dataset, its provenance, the report in Chromium, the crate."""
+    _, heads, started = run_study(tmp_path, "ci", CI_TABLE)
+    check_study(tmp_path, "ci", [1e5, 2e5], heads, started)
+
+
 @pytest.mark.slow
 def test_tiny_study_end_to_end(tmp_path):
-    """The whole workflow on a tiny study: the dataset's dimensions and names, its provenance
-    (the checkout's commit), the report in Chromium, the crate; a rerun has nothing to do."""
-    from gcrflow.io.provenance import utc_now
-
-    (tmp_path / "study_tiny.tsv").write_text(TINY_TABLE)
-    overlay = tmp_path / "tiny.yaml"
-    overlay.write_text(TINY_CONFIG.format(table=tmp_path / "study_tiny.tsv"))
-    started = utc_now()
-    heads = {_head()}
-    proc = _snakemake(tmp_path, "--cores", "2", "--configfile", str(overlay), timeout=3000)
-    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
-    heads.add(_head())  # a shared checkout may get a commit during the run
-
+    """The whole workflow on a tiny study with clumps: the dataset's dimensions and names, its
+    provenance, the report in Chromium, the crate; a rerun has nothing to do; Snakemake's
+    report."""
+    overlay, heads, started = run_study(tmp_path, "tiny", TINY_TABLE)
     check_study(tmp_path, "tiny", [1e5, 2e5], heads, started)
 
     proc = _snakemake(tmp_path, "-n", "--cores", "2", "--configfile", str(overlay))
