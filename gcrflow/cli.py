@@ -175,6 +175,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mu", type=_non_negative_float, default=None, metavar="MU",
                    help="friction coefficient of the sliding criterion (default: the state's "
                         "friction attribute)")
+    p.add_argument("--piston-depth", type=float, default=None, metavar="D",
+                   help="depth of the zone under the piston of a CBR state, in piston widths "
+                        "(default 1)")
+    p.add_argument("--wall-band", type=float, default=None, metavar="F",
+                   help="width of each side-wall band of a biaxial state, as a fraction of "
+                        "the specimen width (default 0.1)")
     p.set_defaults(func=cmd_analyze)
 
     for stage in STAGES:
@@ -396,6 +402,7 @@ def cmd_analyze(args, argv) -> int:
     import contextlib
 
     from gcrflow.analysis.state import FIGURES, analysis_figures, analyze_dataset
+    from gcrflow.analysis.zones import PISTON_DEPTH, WALL_BAND
     from gcrflow.io.atomic import atomic_path
     from gcrflow.io.provenance import provenance_attrs
     from gcrflow.io.scene import SceneError, open_scene_dataset, write_dataset
@@ -406,18 +413,20 @@ def cmd_analyze(args, argv) -> int:
         raise CLIError(str(exc)) from None
     t0 = time.perf_counter()
     try:
-        result = analyze_dataset(ds_in, mu=args.mu, source=args.state)
+        zone = {"piston_depth": PISTON_DEPTH if args.piston_depth is None else args.piston_depth,
+                "wall_band": WALL_BAND if args.wall_band is None else args.wall_band}
+        result = analyze_dataset(ds_in, mu=args.mu, source=args.state, **zone)
     except ValueError as exc:  # SceneError included: names the file and the culprit
         raise CLIError(str(exc)) from None
     figures = {}
     if args.figures is not None:
-        figures = analysis_figures(ds_in, result, source=args.state)
+        figures = analysis_figures(ds_in, result, source=args.state, **zone)
     wall_time = time.perf_counter() - t0
     config = {"analyze": {"mu": float(result.attrs["sliding_mu"]),
                           "mu_from": "--mu" if args.mu is not None else "friction attribute",
                           "nbins": int(result.sizes["bin"]), "include_walls": False,
                           "sliding_tol": 1e-3, "force_chain_criterion": "peters",
-                          "figures": args.figures is not None}}
+                          "figures": args.figures is not None, **zone}}
     result.attrs.update(provenance_attrs(
         _command_line(argv), config, _input_seed(ds_in), [args.state], wall_time, 0,
         title=f"gcrflow analyze of {Path(args.state).name}",

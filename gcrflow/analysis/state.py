@@ -253,6 +253,8 @@ def analysis_figures(
     analysis: xr.Dataset,
     *,
     source: str | os.PathLike | None = None,
+    piston_depth: float = PISTON_DEPTH,
+    wall_band: float = WALL_BAND,
 ) -> dict:
     """The figures of ``gcrflow analyze --figures``: ``{"rose_diagram": Figure,
     "force_chain_map": Figure}`` (matplotlib, Agg canvases; saving is the caller's).
@@ -282,6 +284,7 @@ def analysis_figures(
         broken_x=np.asarray(b.break_x)[broken] if b.count else None,
         broken_y=np.asarray(b.break_y)[broken] if b.count else None,
         period=period, title=f"contact forces: {name}",
-        zone_rects=zone.rects if (zone := specimen_zone(scene.walls, ds.attrs)) else (),
+        zone_rects=zone.rects if (zone := specimen_zone(
+            scene.walls, ds.attrs, piston_depth=piston_depth, wall_band=wall_band)) else (),
     )
     return {"rose_diagram": rose, "force_chain_map": chains}

@@ -134,9 +134,12 @@ def specimen_zone(walls, attrs: dict, *, piston_depth: float = PISTON_DEPTH,
     ``piston_width``, as ``gcrflow cbr`` writes) gives the ``"piston"`` zone, a biaxial state
     (attribute ``confining``) the ``"side_walls"`` zone; None for any other state or when the
     walls are not the test's (no piston face of that width, fewer than two lateral walls)."""
-    if not (piston_depth > 0 and 0 < wall_band < 0.5):
-        raise ValueError(f"piston_depth must be > 0 and wall_band in (0, 0.5), got "
-                         f"{piston_depth!r}, {wall_band!r}")
+    if not piston_depth > 0:
+        raise ValueError(f"piston_depth (--piston-depth) = {piston_depth!r}: must be > 0 "
+                         "(piston widths)")
+    if not 0 < wall_band < 0.5:
+        raise ValueError(f"wall_band (--wall-band) = {wall_band!r}: must be in (0, 0.5) "
+                         "(fraction of the specimen width)")
     p0, p1 = _segments(walls)
     if p0.shape[0] == 0:
         return None

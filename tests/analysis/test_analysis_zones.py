@@ -90,10 +90,8 @@ def test_shares_count_the_contacts_between_bodies_in_the_zone():
     assert np.isnan(nob["zone_broken_bond_fraction"]) and np.isnan(nob["zone_chain_fraction"])
 
 
-def test_analyze_dataset_reports_the_zone_of_a_biaxial_state():
-    """A real settled state in a 4-wall box, marked as a biaxial state: the attributes of
-    gcrflow analyze carry the side-wall zone; without the mark there is none."""
-    from gcrflow.analysis.state import analyze_dataset
+def _box_state():
+    """A real settled state: 64 disks under gravity in a 0.02 m box of 4 walls."""
     from gcrflow.engine import Material, Scene, run
     from gcrflow.io.scene import scene_to_dataset
 
@@ -107,7 +105,16 @@ def test_analyze_dataset_reports_the_zone_of_a_biaxial_state():
     scene = Scene.from_arrays(x, y, np.full(64, 1.2e-3), mat, (-0.005, w + 0.005, -0.005,
                                                                h + 0.005), walls=walls)
     result = run(scene, 3000)
-    ds = scene_to_dataset(result.scene, result)
+    return scene_to_dataset(result.scene, result)
+
+
+def test_analyze_dataset_reports_the_zone_of_a_biaxial_state():
+    """The box state marked as a biaxial state: the attributes of gcrflow analyze carry the
+    side-wall zone; without the mark there is none."""
+    from gcrflow.analysis.state import analyze_dataset
+
+    h = 0.02  # the box height
+    ds = _box_state()
     plain = analyze_dataset(ds, source="box")
     assert plain.attrs["zone"] == "none" and np.isnan(plain.attrs["zone_area_fraction"])
     marked = analyze_dataset(ds.assign_attrs(confining=1e5), source="box", wall_band=0.25)
@@ -125,3 +132,28 @@ def test_analyze_dataset_reports_the_zone_of_a_biaxial_state():
     assert len(dashed) == 2 and dashed[0].get_label() == "zone"
     plain_fig = analysis_figures(ds, plain, source="box")["force_chain_map"]
     assert not [ln for ln in plain_fig.axes[0].get_lines() if ln.get_linestyle() == "--"]
+
+
+def test_analyze_command_zone_options(tmp_path, capsys):
+    """`gcrflow analyze --wall-band F` sizes the zone and is recorded; a bad value is refused
+    on one line naming the option, with no output."""
+    import json
+
+    import xarray as xr
+
+    from gcrflow import cli
+    from gcrflow.io.scene import write_dataset
+
+    state = tmp_path / "state.nc"
+    write_dataset(_box_state().assign_attrs(confining=1e5), state)
+    out = tmp_path / "fabric.nc"
+    assert cli.main(["-q", "analyze", str(state), "--wall-band", "0.2", "--out", str(out)]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["zone_area_fraction"] == pytest.approx(0.4)
+        config = json.loads(ds.attrs["config_json"])["analyze"]
+    assert config["wall_band"] == 0.2 and config["piston_depth"] == 1.0
+    bad = tmp_path / "bad.nc"
+    assert cli.main(["-q", "analyze", str(state), "--wall-band", "0.7", "--out", str(bad)]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "--wall-band" in err[0] and "0.7" in err[0]
+    assert not bad.exists()
