@@ -16,7 +16,8 @@ Three VTK XML PolyData files (``.vtp``, binary, zlib-compressed), coordinates (x
 - ``OUT_walls.vtp``: one line cell per wall segment, cell data ``wall_force`` (N, 3
   components, the particles' force on the wall), ``id``.
 
-A state without a contact list (an input scene) gets a contacts file without cells.
+A state without a contact list (an input scene) gets a contacts file without cells and a zero
+``force``.
 """
 
 from __future__ import annotations
@@ -90,41 +91,37 @@ def vtk_polydata(ds: xr.Dataset, source: str | os.PathLike | None = None) -> dic
     vel = np.asarray(scene.vel, np.float64)
     points = _xyz(pos[:, 0], pos[:, 1])
 
-    has_contacts = any(name in ds.variables for name in CONTACT_VARS)
-    c = _contacts(ds, src, n, scene.walls.count) if has_contacts else None
-    if c is not None and c["contact_i"].size:
-        i = c["contact_i"].astype(np.int64)
-        j = c["contact_j"].astype(np.int64)
-        fn, ft = c["fn"].astype(np.float64), c["ft"].astype(np.float64)
-        nx, ny = c["nx"].astype(np.float64), c["ny"].astype(np.float64)
-        fx, fy = contact_forces(fn, ft, nx, ny)
-        wall = j < 0
-        jj = np.where(wall, 0, j)
-        # a contact's line ends at j, or at its own extra point: the contact point of a wall
-        # contact (the disk surface along n without cx, cy), j's image across a periodic side
-        dx, dy = minimum_image(pos[jj, 0] - pos[i, 0], pos[jj, 1] - pos[i, 1], _period(scene))
-        image = ~wall & ((dx != pos[jj, 0] - pos[i, 0]) | (dy != pos[jj, 1] - pos[i, 1]))
-        r = np.asarray(scene.radius, np.float64)[i]
-        ex = np.where(wall, c["cx"] if "cx" in c else pos[i, 0] + r * nx, pos[i, 0] + dx)
-        ey = np.where(wall, c["cy"] if "cy" in c else pos[i, 1] + r * ny, pos[i, 1] + dy)
-        extra = wall | image
-        end = j.copy()
-        end[extra] = n + np.arange(int(extra.sum()))
-        contacts = _polydata(
-            np.vstack([points, _xyz(ex[extra], ey[extra])]), np.column_stack([i, end]), "line",
-            {"fn": fn, "ft": ft, "force": _xyz(fx, fy), "normal": _xyz(nx, ny),
-             "i": i.astype(np.int32), "j": j.astype(np.int32),
-             "wall_contact": wall.astype(np.int8)})
-        net = _net_forces(i, j, fx, fy, n)
-    else:
-        contacts = _polydata(points, np.zeros((0, 2), np.int64), "line",
-                             {"fn": np.zeros(0), "ft": np.zeros(0)})
-        net = np.zeros((n, 3))
+    if any(name in ds.variables for name in CONTACT_VARS):
+        c = _contacts(ds, src, n, scene.walls.count)
+    else:  # an input scene: no contact list, the same arrays without cells
+        c = {name: np.zeros(0) for name in ("contact_i", "contact_j", "fn", "ft", "nx", "ny")}
+    i = c["contact_i"].astype(np.int64)
+    j = c["contact_j"].astype(np.int64)
+    fn, ft = c["fn"].astype(np.float64), c["ft"].astype(np.float64)
+    nx, ny = c["nx"].astype(np.float64), c["ny"].astype(np.float64)
+    fx, fy = contact_forces(fn, ft, nx, ny)
+    wall = j < 0
+    jj = np.where(wall, 0, j)
+    # a contact's line ends at j, or at its own extra point: the contact point of a wall
+    # contact (the disk surface along n without cx, cy), j's image across a periodic side
+    dx, dy = minimum_image(pos[jj, 0] - pos[i, 0], pos[jj, 1] - pos[i, 1], _period(scene))
+    image = ~wall & ((dx != pos[jj, 0] - pos[i, 0]) | (dy != pos[jj, 1] - pos[i, 1]))
+    r = np.asarray(scene.radius, np.float64)[i]
+    ex = np.where(wall, c["cx"] if "cx" in c else pos[i, 0] + r * nx, pos[i, 0] + dx)
+    ey = np.where(wall, c["cy"] if "cy" in c else pos[i, 1] + r * ny, pos[i, 1] + dy)
+    extra = wall | image
+    end = j.copy()
+    end[extra] = n + np.arange(int(extra.sum()))
+    contacts = _polydata(
+        np.vstack([points, _xyz(ex[extra], ey[extra])]), np.column_stack([i, end]), "line",
+        {"fn": fn, "ft": ft, "force": _xyz(fx, fy), "normal": _xyz(nx, ny),
+         "i": i.astype(np.int32), "j": j.astype(np.int32), "wall_contact": wall.astype(np.int8)})
 
     particles = _polydata(
         points, np.arange(n, dtype=np.int64).reshape(-1, 1), "vertex",
         {"radius": np.asarray(scene.radius, np.float64), "velocity": _xyz(vel[:, 0], vel[:, 1]),
-         "omega": np.asarray(scene.omega, np.float64), "force": net,
+         "omega": np.asarray(scene.omega, np.float64),
+         "force": _net_forces(i, j, fx, fy, n),
          "clump": np.asarray(scene.clump, np.int32), "fixed": np.asarray(scene.fixed, np.int8),
          "id": np.arange(n, dtype=np.int32)})
 

@@ -101,7 +101,9 @@ def test_scene_without_contacts_or_walls(tmp_path):
     assert disks["points"].shape == (5, 3)
     np.testing.assert_array_equal(disks["point_data"]["force"], 0.0)
     contacts = read_polydata(tmp_path / "s_contacts.vtp")
-    assert contacts["lines"].shape == (0, 2) and set(contacts["cell_data"]) == {"fn", "ft"}
+    assert contacts["lines"].shape == (0, 2) and contacts["points"].shape == (5, 3)
+    assert set(contacts["cell_data"]) == {"fn", "ft", "force", "normal", "i", "j",
+                                          "wall_contact"}
     assert read_polydata(tmp_path / "s_walls.vtp")["lines"].shape == (0, 2)
 
 
