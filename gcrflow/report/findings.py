@@ -33,7 +33,8 @@ the numbers it rests on and a verdict against the paper's statement.
    ``zone_depth``, :mod:`gcrflow.analysis.zones`) against the zone's area fraction, and near
    the biaxial side walls against the bands' area fraction. **Concentration** = fraction /
    area fraction per run; the statement agrees when the CBR strong-contact concentration is
-   above 1 by more than its spread over the runs (and, with bonds, the broken-bond one too).
+   above 1 by more than its spread over the runs (and, with bonds, the broken-bond one too, at
+   the last analysed CBR state: bonds only accumulate breaks).
 
 "Not determined" always carries the reason (a missing variable, too few sizes or replicates,
 no lab row predicted, a difference within the spread).
@@ -421,9 +422,11 @@ def lab_finding(study: xr.Dataset, lab: pd.DataFrame | None) -> Finding:
 
 
 def _zone_stats(study: xr.Dataset, prefix: str, item: str) -> tuple[np.ndarray, np.ndarray]:
-    """Per run: the fraction of ``item`` in the zone and the zone's area fraction."""
-    frac = _per_run(study, f"{prefix}zone_{item}_fraction")
-    area = _per_run(study, f"{prefix}zone_area_fraction")
+    """Per run: the fraction of ``item`` in the zone and the zone's area fraction, at the first
+    analysed state (broken bonds, which only accumulate: at the last)."""
+    state = -1 if item == "broken_bond" else 0
+    frac = _per_run(study, f"{prefix}zone_{item}_fraction", state)
+    area = _per_run(study, f"{prefix}zone_area_fraction", state)
     return frac, area
 
 
@@ -479,13 +482,14 @@ def zone_finding(study: xr.Dataset) -> Finding:
         answer.append("No bonds in this study: fractures not measured.")
     else:
         cb, sdb, nb, fb, ab = result.get(("CBR", "broken_bond"), (np.nan,) * 5)
+        last = str(study["cbr_state"].values[-1]) if "cbr_state" in study.coords else "last"
         if nb:
-            answer.append(f"Broken bonds: {fb:.1%} broke under the piston (concentration "
-                          f"{cb:.3g} +- {_fmt(sdb)}, {nb} run(s)).")
+            answer.append(f"Broken bonds (CBR state {last}): {fb:.1%} broke under the piston "
+                          f"(concentration {cb:.3g} +- {_fmt(sdb)}, {nb} run(s)).")
             bverdict = bool(cb - np.nan_to_num(sdb) > 1)
         else:
-            answer.append("Bonded clusters were used, but no bond had broken at the analysed "
-                          "CBR states: fractures not located.")
+            answer.append(f"Bonded clusters were used, but no bond had broken at the last "
+                          f"analysed CBR state ({last}): fractures not located.")
     cw, sdw, nw, fw, aw = result.get(("biaxial", "strong"), (np.nan,) * 5)
     if nw:
         answer.append(f"Biaxial: {fw:.1%} of the strong contacts lie in the side-wall bands "

@@ -251,3 +251,21 @@ def test_size_uncorrelated_trends_not_determined():
     f = size_finding(study(runs))
     assert f.verdict in (NOT_DETERMINED, DISAGREES)
     assert "not determined" in f.answer.split("Same trend: ")[1][:20]
+
+
+def test_zones_broken_bonds_at_the_last_cbr_state():
+    """Bonds break as the piston goes in: the broken-bond measure is read at the last analysed
+    CBR state, the strong contacts at the first."""
+    runs = [{**r, "zone": 0.4, "wall_zone": 0.2, "bonds": 200.0, "broken_zone": 0.6}
+            for r in bs_sweep(best=6.0)]
+    ds = study(runs)
+    ds = xr.concat([ds.isel(cbr_state=[0]), ds.isel(cbr_state=[0]).assign_coords(
+        cbr_state=["end"])], dim="cbr_state", data_vars="minimal")
+    ds["cbr_zone_broken_bond_fraction"][:, 0] = np.nan  # none broken at 2.54 mm
+    ds["cbr_zone_strong_fraction"][:, 1] = 0.01  # not read: the strong network at 2.54 mm
+    f = zone_finding(ds)
+    assert f.verdict == AGREES, f.reason
+    assert "Broken bonds (CBR state end)" in f.answer
+    ds["cbr_zone_broken_bond_fraction"][:, 1] = np.nan
+    f = zone_finding(ds)
+    assert "no bond had broken at the last analysed CBR state (end)" in f.answer
