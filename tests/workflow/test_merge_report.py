@@ -199,11 +199,13 @@ def test_export_vtk(tiny, tmp_path):
     force = contacts["cell_data"]["force"]
     np.testing.assert_allclose(np.hypot(force[:, 0], force[:, 1]),
                                np.hypot(state.fn.values, state.ft.values))
-    # a settled state: every disk's net contact force is about its weight or less
+    # a settled state: each disk's net contact force carries its weight (measured: within
+    # 2.4e-5 of it), which checks the signs (-F on i, +F on j, the walls')
     weight = (state.attrs["density"] * np.pi * state.radius.values ** 2
               * abs(state.attrs["gravity_y"]))
-    net = np.hypot(*disks["point_data"]["force"][:, :2].T)
-    assert np.median(net / weight) < 1.5
+    net = disks["point_data"]["force"]
+    np.testing.assert_allclose(net[:, 0] / weight, 0.0, atol=1e-2)
+    np.testing.assert_allclose(net[:, 1] / weight, 1.0, atol=1e-2)
     walls = read_polydata(tmp_path / "state_walls.vtp")
     assert walls["lines"].shape == (state.sizes["wall"], 2)
 
