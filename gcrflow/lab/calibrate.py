@@ -86,7 +86,8 @@ CALIBRATION_ATTRS: dict[str, str] = {
     "evaluations_run": "1", "evaluations_cached": "1", "evaluations_seeded": "1",
     "evaluations_wall_time_s": "s", "friction_min": "1", "friction_max": "1",
     "rolling_friction_min": "1", "rolling_friction_max": "1", "resolution": "1",
-    "lab_table": "", "cache_dir": "", "skipped_seeds": "",
+    "lab_table": "", "cache_dir": "", "skipped_seeds": "", "cbr_origin": "", "cbr_file": "",
+    "cbr_error": "",
 }
 
 
@@ -172,8 +173,8 @@ def bracket_search(f: Callable[[float], float], lo: float, hi: float, *, start: 
     when nothing is known. Without a bracket it steps towards the target (secant through the
     two nearest points, or the bound), with one it takes the secant kept 15 % off the bracket's
     ends. Stops with ``converged``, ``budget``, ``upper_bound`` / ``lower_bound`` (the bound
-    evaluated and still short of the target) or ``resolution`` (the bracket narrower than 2
-    grid steps)."""
+    evaluated and still short of the target), ``resolution`` (the bracket narrower than 2
+    grid steps) or ``test_failed`` (``f`` returned NaN: its test failed)."""
     line = LineSearch(points={_grid(x, resolution): float(v) for x, v in (known or {}).items()
                               if lo <= x <= hi})
     while True:
@@ -188,8 +189,12 @@ def bracket_search(f: Callable[[float], float], lo: float, hi: float, *, start: 
         if len(line.evaluated) >= budget:
             line.stop = "budget"
             return line
-        line.points[x] = float(f(x))
+        value = float(f(x))
         line.evaluated.append(x)
+        if not math.isfinite(value):  # the test failed (an instability): nothing to go on
+            line.stop = "test_failed"
+            return line
+        line.points[x] = value
 
 
 @dataclass
@@ -199,7 +204,7 @@ class SearchPath:
 
     friction: LineSearch
     rolling: LineSearch | None
-    chosen: tuple[float, float, float]
+    chosen: tuple[float, float, float] | None  # None: no evaluation succeeded
     stop: str
 
     @property
@@ -234,7 +239,7 @@ def calibration_search(evaluate: Callable[[float, float], float], *, target: flo
     candidates = [(mu, mr_lo, v) for mu, v in line1.points.items()]
     if line2 is not None:
         candidates += [(mu_hi, mr, v) for mr, v in line2.points.items()]
-    chosen = min(candidates, key=lambda c: (abs(c[2] - target), c[0], c[1]))
+    chosen = min(candidates, key=lambda c: (abs(c[2] - target), c[0], c[1]), default=None)
     return SearchPath(line1, line2, chosen, stop)
 
 
@@ -299,6 +304,7 @@ class Evaluation:
     path: str
     order: int = 0  # position in the search (1, 2, ...); 0 for a seed
     phase: int = 0  # 1: friction line, 2: rolling line, 0: on neither
+    error: str = ""  # why its test failed (an engine guard), else empty
 
 
 def _with_contact(config: Mapping, friction: float, rolling: float, test: str,
@@ -336,8 +342,12 @@ class _Cache:
         return self.dir / name, key
 
     def get(self, config: Mapping, command: str) -> tuple[xr.Dataset, str, str]:
-        """The test's main dataset for ``config``: (dataset, origin, file)."""
+        """The test's main dataset for ``config``: (dataset, origin, file). A test stopped by
+        an engine guard gives a failure dataset (``gcrflow.io.failure``, attribute ``error``),
+        cached too: the same test fails the same way."""
+        from gcrflow.engine import SimulationError
         from gcrflow.io.checkpoint import checkpoint_path
+        from gcrflow.io.failure import failure_dataset
         from gcrflow.io.scene import SceneError, open_scene_dataset, write_dataset
 
         path, key = self.path(config)
@@ -353,15 +363,21 @@ class _Cache:
         function = _test_function(self.test)
         sources = [] if self.sample_path is None else [self.sample_path]
         ckpt = None if path is None else checkpoint_path(path)
-        out = function(config, self.sample.copy(deep=True), command=command, sources=sources,
-                       checkpoint=ckpt)
-        ds = out.main
+        started = time.perf_counter()
+        try:
+            ds = function(config, self.sample.copy(deep=True), command=command,
+                          sources=sources, checkpoint=ckpt).main
+        except SimulationError as exc:
+            log.info("calibrate: %s failed: %s", self.test, exc)
+            ds = failure_dataset(self.test, str(exc), 2, command, sources,
+                                 time.perf_counter() - started)
         self.runs += 1
         if path is not None:
             ds.attrs["calibration_key"] = key
             path.parent.mkdir(parents=True, exist_ok=True)
             write_dataset(ds, path)
-            ckpt.unlink(missing_ok=True)
+            if ckpt is not None:
+                ckpt.unlink(missing_ok=True)
         return ds, "run", "" if path is None else str(path)
 
 
@@ -377,13 +393,17 @@ def _test_function(test: str):
 
 def _evaluation(ds: xr.Dataset, friction: float, rolling: float, origin: str,
                 same_sample: bool, path: str) -> Evaluation:
+    """The evaluation of a biaxial output (NaN angles and its ``error`` for a failure
+    dataset)."""
     a = ds.attrs
+    error = str(a.get("error", "")) if a.get("status") == "failed" else ""
+    value = (lambda k: math.nan) if error else (lambda k: float(a[k]))
     return Evaluation(friction=float(friction), rolling_friction=float(rolling),
-                      peak_friction_angle=float(a["peak_friction_angle"]),
-                      residual_friction_angle=float(a["residual_friction_angle"]),
-                      peak_deviator_stress=float(a["peak_deviator_stress"]),
+                      peak_friction_angle=value("peak_friction_angle"),
+                      residual_friction_angle=value("residual_friction_angle"),
+                      peak_deviator_stress=value("peak_deviator_stress"),
                       wall_time_s=float(a.get("wall_time_s", math.nan)), origin=origin,
-                      same_sample=same_sample, path=path)
+                      same_sample=same_sample, path=path, error=error)
 
 
 def _read_seed(path: str, index: int, config: Mapping, sample_sha: str | None,
@@ -528,6 +548,8 @@ def _path_table(evaluations: Sequence[Evaluation]) -> dict[str, xr.Variable]:
                                          "earlier calibration) or run (run now)")
     out["evaluation_file"] = _variable(e, np.array([v.path for v in evaluations], object), "1",
                                        "the biaxial output the values come from")
+    out["evaluation_error"] = _variable(e, np.array([v.error for v in evaluations], object),
+                                        "1", "why the test failed (an engine guard), else ''")
     return out
 
 
@@ -614,9 +636,10 @@ def calibrate(config: dict, biaxial_sample: xr.Dataset, cbr_sample: xr.Dataset, 
                  "%g", len(searched) + 1, mu, mr)
         ds, origin, path = b_cache.get(cfg, label)
         ev = _evaluation(ds, mu, mr, origin, True, path)
-        ev.order = len(searched) + 1
+        ev.order, ev.phase = len(searched) + 1, 1 if mr == mr_lo else 2
         searched.append(ev)
-        log.info("calibrate: %s = %.4g degree (%s)", target, getattr(ev, target), origin)
+        log.info("calibrate: %s = %.4g degree (%s)%s", target, getattr(ev, target), origin,
+                 f": the test failed: {ev.error}" if ev.error else "")
         return getattr(ev, target)
 
     path = calibration_search(
@@ -626,14 +649,16 @@ def calibrate(config: dict, biaxial_sample: xr.Dataset, cbr_sample: xr.Dataset, 
         known={k: float(np.mean(v)) for k, v in known.items()})
     on_line1 = set(path.friction.points)
     on_line2 = set(path.rolling.points) if path.rolling is not None else set()
-    for ev in [*seeds, *searched]:
+    for ev in seeds:
         mu, mr = _grid(ev.friction, resolution), _grid(ev.rolling_friction, resolution)
         if ev.rolling_friction == mr_lo and mu in on_line1:
             ev.phase = 1
         elif ev.friction == mu_hi and mr in on_line2:
             ev.phase = 2
+    if path.chosen is None:
+        raise CalibrationError(f"no evaluation succeeded: {searched[-1].error}")
     mu, mr, angle = path.chosen
-    chosen = [ev for ev in [*searched, *seeds] if ev.phase and (
+    chosen = [ev for ev in [*searched, *seeds] if ev.phase and not ev.error and (
         _grid(ev.friction, resolution), _grid(ev.rolling_friction, resolution)) == (mu, mr)]
     peak = float(np.mean([ev.peak_friction_angle for ev in chosen]))
     residual = float(np.mean([ev.residual_friction_angle for ev in chosen]))
@@ -644,19 +669,26 @@ def calibrate(config: dict, biaxial_sample: xr.Dataset, cbr_sample: xr.Dataset, 
              path.stop, ", ".join(k for k in (FRICTION, ROLLING if path.rolling else "") if k),
              mu, mr, target, angle, value, tolerance)
 
-    # the CBR with the chosen parameters
+    # the CBR with the chosen parameters (an instability is recorded, not a calibration error)
     cbr_ds, cbr_origin, cbr_file = c_cache.get(_with_contact(config, mu, mr, "cbr"), label)
+    cbr_error = str(cbr_ds.attrs.get("error", "")) if cbr_ds.attrs.get("status") else ""
+    cbr_keys = ("cbr", "cbr_2_54", "cbr_5_08")
     predicted = {"peak_friction_angle": peak, "residual_friction_angle": residual,
                  "peak_deviator_stress": deviator,
-                 **{k: float(cbr_ds.attrs[k]) for k in ("cbr", "cbr_2_54", "cbr_5_08")}}
+                 **{k: math.nan if cbr_error else float(cbr_ds.attrs[k]) for k in cbr_keys}}
     rows = lab_status(predicted, lab, fitted=target)
+    for r in rows:
+        if cbr_error and r["quantity"] in cbr_keys:
+            r["note"] = f"the CBR test failed: {cbr_error}"
 
     evaluations = [*seeds, *searched]
     data = {**_path_table(evaluations), **_lab_table(rows)}
-    data["cbr_penetration"] = _variable(("cbr_step",), cbr_ds["penetration"].values, "m",
+    curve = {k: cbr_ds[k].values if k in cbr_ds else np.zeros(0)
+             for k in ("penetration", "piston_pressure")}
+    data["cbr_penetration"] = _variable(("cbr_step",), curve["penetration"], "m",
                                         "piston penetration of the predicted CBR test")
-    data["cbr_piston_pressure"] = _variable(("cbr_step",), cbr_ds["piston_pressure"].values,
-                                            "Pa", "piston pressure of the predicted CBR test")
+    data["cbr_piston_pressure"] = _variable(("cbr_step",), curve["piston_pressure"], "Pa",
+                                            "piston pressure of the predicted CBR test")
     ds = xr.Dataset(data)
     all_time = [ev.wall_time_s for ev in searched if ev.origin == "run"]
     attrs = {
@@ -671,6 +703,7 @@ def calibrate(config: dict, biaxial_sample: xr.Dataset, cbr_sample: xr.Dataset, 
         "calibrated_error": angle - value,
         "cbr": predicted["cbr"], "cbr_2_54": predicted["cbr_2_54"],
         "cbr_5_08": predicted["cbr_5_08"], "cbr_origin": cbr_origin, "cbr_file": cbr_file,
+        "cbr_error": cbr_error,
         "max_evaluations": np.int64(c["max_evaluations"]),
         "search_evaluations": np.int64(len(searched)),
         "evaluations_run": np.int64(b_cache.runs),

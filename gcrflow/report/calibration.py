@@ -24,7 +24,7 @@ SUMMARY = ("calibration_status", "stop_reason", "searched", "target_quantity", "
            "calibrated_residual_friction_angle", "calibrated_error", "cbr", "max_evaluations",
            "search_evaluations", "evaluations_run", "evaluations_cached",
            "evaluations_seeded", "evaluations_wall_time_s", "friction_min", "friction_max",
-           "rolling_friction_min", "rolling_friction_max", "lab_table")
+           "rolling_friction_min", "rolling_friction_max", "lab_table", "cbr_error")
 
 
 @dataclass
@@ -113,6 +113,7 @@ def calibration_section(ds: xr.Dataset | None, source: str | None = None) -> Cal
             "wall_time_s": float(ds["evaluation_wall_time"].values[i]),
             "origin": str(ds["evaluation_origin"].values[i]),
             "same_sample": bool(ds["same_sample"].values[i]),
+            "error": str(ds["evaluation_error"].values[i]) if "evaluation_error" in ds else "",
         })
     path.sort(key=lambda r: (r["order"] == 0, r["order"], r["friction"]))
     lab = []

@@ -116,6 +116,21 @@ def test_a_step_function_stops_at_the_resolution():
     assert len(line.evaluated) < 50
 
 
+def test_a_failed_test_stops_the_search_with_the_best_so_far():
+    phi = Phi()
+
+    def unstable(mu, mr):  # the rolling line's tests blow up (an engine guard: NaN)
+        return math.nan if mr > 0 else phi(mu, mr)
+
+    path = calibration_search(unstable, target=55.0, tolerance=1.0, budget=6, **SEARCH)
+    assert path.stop == "test_failed" and not path.reached
+    assert path.rolling.evaluated == [0.5] and path.rolling.points == {0.0: phi(1.0, 0.0)}
+    assert path.chosen[:2] == (1.0, 0.0)
+    none = calibration_search(lambda mu, mr: math.nan, target=55.0, tolerance=1.0, budget=6,
+                              **SEARCH)
+    assert none.stop == "test_failed" and none.chosen is None
+
+
 # --------------------------------------------------------------------------------------------
 # lab status
 # --------------------------------------------------------------------------------------------
@@ -230,6 +245,40 @@ def test_a_study_run_on_the_same_sample_is_a_seed(one_evaluation, biaxial_sample
     # the seed at friction 0.5 is free: the one evaluation of the budget went elsewhere
     assert ds.sizes["evaluation"] == 2 and float(ds.friction[1]) == 1.0
     assert float(ds.peak_friction_angle[0]) == float(first.peak_friction_angle[0])
+
+
+def test_a_failed_cbr_is_recorded_not_checked(one_evaluation, biaxial_sample, cbr_sample,
+                                              tmp_path, monkeypatch):
+    """A CBR test stopped by an engine guard (measured: the tiny clumped CBR sample at
+    friction 1, rolling friction 0.035, an overlap of half a radius) leaves the calibration
+    standing: its CBR rows are not checked, with the error; the failure is cached."""
+    from gcrflow.engine import SimulationError
+    from gcrflow.engine.guards import OVERLAP
+    from gcrflow.lab import cbr as cbr_module
+
+    def blow_up(*args, **kwargs):
+        raise SimulationError(OVERLAP, 7, -1, "particle 18: overlap 0.5 of its radius")
+
+    monkeypatch.setattr(cbr_module, "cbr", blow_up)
+    tmp, *_ = one_evaluation
+    cache = tmp_path / "cache"
+    for name in (tmp / "cache").iterdir():  # the biaxial evaluation from the module's cache
+        if name.name.startswith("biaxial_"):
+            cache.mkdir(exist_ok=True)
+            (cache / name.name).write_bytes(name.read_bytes())
+    out = tmp_path / "cal.nc"
+    assert _calibrate(biaxial_sample, cbr_sample, out, "calibrate.max_evaluations=1",
+                      f"calibrate.cache_dir={cache}") == 0
+    ds = xr.load_dataset(out)
+    assert ds.attrs["evaluations_run"] == 0 and math.isnan(ds.attrs["cbr"])
+    assert "overlap exceeded" in ds.attrs["cbr_error"] and ds.sizes["cbr_step"] == 0
+    cbr_rows = ds.lab_quantity.values == "cbr"
+    assert cbr_rows.sum() == 2 and set(ds.lab_status.values[cbr_rows]) == {"not checked"}
+    assert all("the CBR test failed" in n for n in ds.lab_note.values[cbr_rows])
+    failed = [p for p in cache.iterdir() if p.name.startswith("cbr_")]
+    assert len(failed) == 1
+    with xr.open_dataset(failed[0]) as f:
+        assert f.attrs["status"] == "failed"
 
 
 @pytest.mark.slow
