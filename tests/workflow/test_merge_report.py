@@ -208,6 +208,9 @@ def test_export_vtk(tiny, tmp_path):
     np.testing.assert_allclose(net[:, 1] / weight, 1.0, atol=1e-2)
     walls = read_polydata(tmp_path / "state_walls.vtp")
     assert walls["lines"].shape == (state.sizes["wall"], 2)
+    # action and reaction: the disks' net contact forces sum to minus the walls' forces
+    np.testing.assert_allclose(net.sum(axis=0), -walls["cell_data"]["wall_force"].sum(axis=0),
+                               rtol=1e-9, atol=1e-12)
 
 
 def test_crate_is_a_workflow_run_crate(study_dir, tmp_path):
