@@ -389,3 +389,39 @@ def test_workflow_calibrates_the_paper_study_only(tmp_path):
     assert "--calibration results/paper/calibration.nc" in paper
     quick = _dry_run("-d", str(tmp_path / "q"))
     assert "rule calibrate:" not in quick
+
+
+#: a study of two runs differing in friction only (BS 6 in the 30 x 60 mm test specimen)
+CAL_TABLE = ("base_diameter\tbs_ratio\tfriction\treplicate\tbiaxial:sample.width"
+             "\tbiaxial:sample.height\tcbr:sample.width\tcbr:sample.height"
+             "\tprep.target_porosity\n"
+             "0.0025\t6\t0.5\t0\t0.03\t0.06\t0.06\t0.046\t0.21\n"
+             "0.0025\t6\t0.3\t0\t0.03\t0.06\t0.06\t0.046\t0.21\n")
+
+
+@pytest.mark.slow
+def test_the_calibrate_rule_end_to_end(tmp_path):
+    """The workflow with its calibrate job (measured: 4 min on one busy core): the friction
+    0.5 run's biaxial test is a seed on the calibration sample; the 0.3 run's 15 mm
+    aggregates do not fit its 30 mm specimen (its clumps fail, its seed is skipped as a failed
+    run); the report shows the Calibration section."""
+    (tmp_path / "study_cal.tsv").write_text(CAL_TABLE)
+    overlay = tmp_path / "cal.yaml"
+    overlay.write_text(f"study:\n  name: cal\n  table: {tmp_path / 'study_cal.tsv'}\n"
+                       "  confining: [100000.0]\nbiaxial:\n  max_strain: 0.02\n"
+                       "cbr:\n  piston_width: 0.02\n  max_penetration: 0.006\n"
+                       "calibrate:\n  max_evaluations: 2\n")
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
+                           "-d", str(tmp_path), "--cores", "2", "--configfile", str(overlay)],
+                          capture_output=True, text=True, timeout=3000, check=False)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    ds = xr.load_dataset(tmp_path / "results" / "cal" / "calibration.nc")
+    assert ds.attrs.get("status") != "failed", ds.attrs.get("error")
+    seeds = ds.evaluation_origin.values == "seed"
+    assert seeds.sum() == 1 and int(ds.same_sample.values[seeds][0]) == 1
+    assert float(ds.friction.values[seeds][0]) == 0.5
+    assert "a failed run" in ds.attrs["skipped_seeds"]
+    assert 1 <= ds.attrs["search_evaluations"] <= 2
+    assert list((tmp_path / "results" / "cal" / "calibration_cache").glob("biaxial_*.nc"))
+    html = next((tmp_path / "reports").glob("*.html")).read_text()
+    assert 'id="calibration"' in html and "Predicted against measured" in html
