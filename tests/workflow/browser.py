@@ -45,6 +45,7 @@ def _run(args: list[str], tmp: Path) -> subprocess.CompletedProcess:
 def check_report(html: Path, tmp: Path, name: str) -> dict:
     """Load ``html`` in Chromium; returns the page's check (image count, broken images,
     height) and the console lines; keeps ``name.png`` as the screenshot."""
+    html, tmp = Path(html).resolve(), Path(tmp).resolve()
     probe = tmp / f"{html.stem}_probe.html"
     probe.write_text(html.read_text().replace("</body>", CHECK + "</body>"))
     proc = _run(["--dump-dom", probe.as_uri()], tmp)
