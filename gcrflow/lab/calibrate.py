@@ -438,8 +438,8 @@ def _read_seed(path: str, index: int, config: Mapping, sample_sha: str | None,
     except (ValueError, KeyError, TypeError) as exc:
         raise CalibrationError(f"{where}: attribute 'config_json' or 'inputs' unreadable "
                                f"({exc})") from None
-    for d in (ours, theirs):
-        d["contact"].pop("friction"), d["contact"].pop("rolling_friction")
+    for d in (ours, theirs):  # the searched keys are the seed's coordinates, not its identity
+        d["contact"].pop("friction", None), d["contact"].pop("rolling_friction", None)
     diff = _differences(ours, theirs)
     if diff:
         return None, f"{diff[0]} differs"
