@@ -27,7 +27,7 @@ the numbers it rests on and a verdict against the paper's statement.
    agrees when it is the best; when it differs from the best by less than their combined seed
    spread the answer is not determined.
 3. *Lab agreement* (:func:`lab_finding`): the lab rows at the paper's model (BS 6; every
-   finished run when the study has no BS 6 run): agrees when every predicted row agrees.
+   finished run when none of BS 6 finished): agrees when every predicted row agrees.
 4. *Where* (:func:`zone_finding`): the fraction of the strong contacts (fn above the mean),
    force-chain contacts and broken bonds inside the zone under the CBR piston (piston width x
    ``zone_depth``, :mod:`gcrflow.analysis.zones`) against the zone's area fraction, and near
@@ -399,7 +399,7 @@ def lab_finding(study: xr.Dataset, lab: pd.DataFrame | None) -> Finding:
                     ("base_diameter", "friction"), notes, "BS 6 runs")
     which = f"the {int(six.sum())} finished BS / d = 6 run(s)"
     if not six.any():
-        six, which = ok, f"every finished run ({int(ok.sum())}; the study has no BS 6 run)"
+        six, which = ok, f"every finished run ({int(ok.sum())}; no finished BS 6 run)"
     entries = lab_agreement(study.isel(run=np.flatnonzero(six)), lab)
     rows = [{"quantity": e["quantity"], "kind": e["kind"], "lab": float(e["value"]),
              "tolerance": float(e["tolerance"]) if pd.notna(e["tolerance"]) else np.nan,
