@@ -14,7 +14,11 @@ out):
    both plates are within ``cbr.seating_tolerance`` of it.
 3. Penetration: the piston moves down at the constant speed ``cbr.speed`` (or, when null, the
    speed whose shear rate speed / piston_width gives the target inertial number
-   ``cbr.inertial_number`` at ``cbr.reference_pressure``) to ``cbr.max_penetration``.
+   ``cbr.inertial_number`` at ``cbr.reference_pressure``) to ``cbr.max_penetration``, with the
+   damping ``cbr.local_damping`` and ``cbr.damping_ratio``: the local damping of absolute
+   velocities drags on the soil the piston drives (no homogeneous flow to refer it to, as the
+   biaxial test does), a resistance proportional to the speed that was read as bearing
+   (measured in docs/cli.md), so the default damps the contacts instead.
 
 :func:`cbr_values` turns the pressure-penetration curve into CBR at 2.54 mm and 5.08 mm (against
 6.9 MPa and 10.3 MPa) with the ASTM origin correction of a curve that starts concave upward.
@@ -26,7 +30,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import xarray as xr
@@ -130,10 +134,30 @@ def origin_correction(penetration: np.ndarray, pressure: np.ndarray, window: flo
     return max(0.0, float(xi - np.interp(xi, x, p) / slope[k]))
 
 
-def cbr_values(penetration, pressure, window: float = 0.0005) -> CBRValues:
+def mean_pressure(penetration: np.ndarray, pressure: np.ndarray, at: float,
+                  width: float) -> float:
+    """Mean of the piecewise-linear curve over [at - width / 2, at + width / 2] (its value at
+    ``at`` when ``width`` is 0); NaN where the window leaves the curve. A DEM curve is a
+    sawtooth of force-chain build-ups and collapses: one point of it is one draw of that
+    noise, the window mean is the bearing pressure at that penetration."""
+    x, p = penetration, pressure
+    a, b = at - 0.5 * width, at + 0.5 * width
+    if a < x[0] or b > x[-1]:
+        return math.nan
+    if width == 0:
+        return float(np.interp(at, x, p))
+    inside = x[(x > a) & (x < b)]
+    grid = np.concatenate(([a], inside, [b]))
+    values = np.interp(grid, x, p)
+    return float(np.sum(0.5 * (values[1:] + values[:-1]) * np.diff(grid)) / width)
+
+
+def cbr_values(penetration, pressure, window: float = 0.0005,
+               reading_window: float = 0.0) -> CBRValues:
     """CBR of a pressure-penetration curve (m, Pa; penetration increasing): the corrected
     pressure at 2.54 mm (5.08 mm) is the pressure at 2.54 mm (5.08 mm) plus the origin
-    correction, over 6.9 MPa (10.3 MPa), times 100; the reported CBR is the larger."""
+    correction (its mean over ``reading_window`` centred there, :func:`mean_pressure`), over
+    6.9 MPa (10.3 MPa), times 100; the reported CBR is the larger."""
     x = np.asarray(penetration, np.float64)
     p = np.asarray(pressure, np.float64)
     if x.shape != p.shape or x.ndim != 1 or x.size < 2:
@@ -141,11 +165,12 @@ def cbr_values(penetration, pressure, window: float = 0.0005) -> CBRValues:
                          f"{x.shape} and {p.shape}")
     if np.any(np.diff(x) <= 0):
         raise ValueError("penetration must be strictly increasing")
+    if not reading_window >= 0:
+        raise ValueError(f"reading_window must be >= 0, got {reading_window!r}")
     shift = origin_correction(x, p, window)
     out = {}
     for depth, standard in STANDARD_PRESSURE.items():
-        at = depth + shift
-        out[depth] = float(np.interp(at, x, p)) if x[0] <= at <= x[-1] else math.nan
+        out[depth] = mean_pressure(x, p, depth + shift, reading_window)
         out[depth, "cbr"] = 100.0 * out[depth] / standard
     values = [v for v in (out[0.00254, "cbr"], out[0.00508, "cbr"]) if not math.isnan(v)]
     return CBRValues(cbr_2_54=out[0.00254, "cbr"], cbr_5_08=out[0.00508, "cbr"],
@@ -196,12 +221,19 @@ class CBRTest(LoadingTest):
         self.save = list(c["save_states"])
         self.speed = speed
         self.vmax = float(c["servo_vmax_factor"]) * speed
+        m = self.seating_material = scene.material
+        local, viscous = c["local_damping"], c["damping_ratio"]
+        self.penetration_material = replace(
+            m, local_damping=m.local_damping if local is None else float(local),
+            damping_ratio=m.damping_ratio if viscous is None else float(viscous))
         self.diameter = 2.0 * float(np.mean(scene.radius))
         self.density = scene.material.density
         self.plate_length = 0.5 * (xr - xl - self.width)
 
     def control(self, state: LoadingState) -> None:
         walls = state.scene.walls
+        state.scene.material = (self.seating_material if state.phase == "seat"
+                                else self.penetration_material)
         dt = next_dt(state, self.dt_factor)
         for w in PLATES:
             servo_wall(state, w, self.surcharge * self.plate_length, dt=dt, alpha=self.alpha,
@@ -324,14 +356,19 @@ def cbr(config: dict, sample: xr.Dataset, *, command: str | None = None,
     run_loading(state, test, ckpt)
 
     s = {k: np.asarray(v) for k, v in state.series.items()}
-    values = cbr_values(s["penetration"], s["piston_pressure"], float(c["slope_window"]))
+    values = cbr_values(s["penetration"], s["piston_pressure"], float(c["slope_window"]),
+                        float(c["reading_window"]))
     inertial = s["inertial_number"][1:]
     attrs = {
         "cbr_2_54": values.cbr_2_54, "cbr_5_08": values.cbr_5_08, "cbr": values.cbr,
         "origin_correction": values.origin_correction, "pressure_2_54": values.pressure_2_54,
         "pressure_5_08": values.pressure_5_08, "piston_speed": speed, "piston_width": piston,
         "surcharge": test.surcharge, "target_inertial_number": target,
-        "mean_inertial_number": float(np.nanmean(inertial)) if inertial.size else math.nan,
+        # at the mean pressure: a row where the piston just lost its contacts has I -> inf
+        "mean_inertial_number": inertial_number(speed / piston, diameter,
+                                                scene.material.density,
+                                                float(np.mean(s["piston_pressure"][1:])))
+        if inertial.size else math.nan,
         "max_inertial_number": float(np.nanmax(inertial)) if inertial.size else math.nan,
         "max_penetration": test.max_penetration, "mould_width": width,
         "specimen_height": height, "particles": np.int64(scene.count),

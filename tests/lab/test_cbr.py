@@ -11,7 +11,8 @@ import xarray as xr
 from lab_helpers import sets
 
 from gcrflow import cli
-from gcrflow.lab.cbr import CBR_SERIES, cbr_values, origin_correction
+from gcrflow.config import load_config
+from gcrflow.lab.cbr import CBR_SERIES, cbr_values, mean_pressure, origin_correction
 from gcrflow.lab.loading import quasi_static_rate
 
 SMALL = ["cbr.piston_width=0.02", "cbr.max_penetration=0.006"]
@@ -65,6 +66,27 @@ def test_reported_cbr_is_the_larger_and_short_curves_give_nan():
         cbr_values(x[::-1], x)
 
 
+def test_reading_window_is_the_mean_of_the_curve_there():
+    x = np.linspace(0, 12.7 * MM, 1271)
+    # a line plus a sawtooth of period 0.5 mm: the 1 mm window mean is the line's value
+    line = 2e9 * x
+    saw = 3e5 * ((x / (0.5 * MM)) % 1.0 - 0.5)
+    v = cbr_values(x, line + saw, reading_window=1.0 * MM)
+    shift = v.origin_correction  # the sawtooth's steepest stretch; the mean is the line's
+    assert v.pressure_2_54 == pytest.approx(2e9 * (2.54 * MM + shift), rel=2e-3)
+    assert v.pressure_5_08 == pytest.approx(2e9 * (5.08 * MM + shift), rel=2e-3)
+    point = cbr_values(x, line + saw)  # the point value carries the sawtooth
+    assert abs(point.pressure_2_54 - 2e9 * (2.54 * MM + point.origin_correction)) > 3e4
+    # a quadratic: the mean over [c - w/2, c + w/2] of a c'^2 is a (c^2 + w^2 / 12)
+    quad = 1e11 * x * x
+    w = 2.0 * MM
+    assert mean_pressure(x, quad, 5 * MM, w) == pytest.approx(1e11 * (25e-6 + w * w / 12),
+                                                              rel=1e-4)
+    assert math.isnan(mean_pressure(x, quad, 12.0 * MM, w))  # past the end of the curve
+    with pytest.raises(ValueError, match="reading_window"):
+        cbr_values(x, quad, reading_window=-1.0)
+
+
 def run_cbr(sample: str, out, overrides=()) -> int:
     return cli.main(["-q", "cbr", sample, *sets([*SMALL, *overrides]), "--out", str(out)])
 
@@ -93,7 +115,8 @@ def test_outputs_follow_the_contract(test_run, cbr_sample):
     for key in ("cbr_2_54", "cbr_5_08", "cbr", "origin_correction", "config_json"):
         assert key in ds.attrs, key
     # the attributes are the arithmetic of the recorded curve
-    v = cbr_values(pen, ds["piston_pressure"].values)
+    c = load_config()["cbr"]
+    v = cbr_values(pen, ds["piston_pressure"].values, c["slope_window"], c["reading_window"])
     assert ds.attrs["cbr"] == v.cbr and ds.attrs["origin_correction"] == v.origin_correction
     assert ds.attrs["cbr"] > 0
     assert states["2.54mm"].attrs["penetration"] >= 2.54 * MM
@@ -105,11 +128,16 @@ def test_speed_from_the_target_inertial_number(test_run, cbr_sample):
     ds, _ = test_run
     with xr.open_dataset(cbr_sample) as sample:
         d = 2 * float(sample["radius"].mean())
-    expected = 0.02 * quasi_static_rate(1e-3, d, 2650.0, 6.9e6)
+    c = load_config()["cbr"]
+    expected = 0.02 * quasi_static_rate(c["inertial_number"], d, 2650.0, c["reference_pressure"])
     assert ds.attrs["piston_speed"] == pytest.approx(expected)
     pen, t = ds["penetration"].values, ds["time"].values
     np.testing.assert_allclose(np.diff(pen) / np.diff(t), expected, rtol=1e-9)
-    assert np.all(np.isfinite(ds["inertial_number"].values))
+    # NaN exactly where the piston has no contact (the quasi-static bearing pressure is ~15 kPa:
+    # a contact overlap of about 1 um, which one rearrangement under the piston opens)
+    pressure = ds["piston_pressure"].values
+    np.testing.assert_array_equal(np.isfinite(ds["inertial_number"].values), pressure > 0)
+    assert np.mean(pressure > 0) > 0.7
 
 
 def test_surcharge_is_held_on_average(test_run):
@@ -122,18 +150,44 @@ def test_surcharge_is_held_on_average(test_run):
     assert ds["surcharge_heave"].values[-1] > 0
 
 
+@pytest.fixture(scope="module")
+def rate_pair(cbr_sample, tmp_path_factory):
+    """The test to the default 12.7 mm at the default speed and at half of it."""
+    out = tmp_path_factory.mktemp("cbr_rate")
+    runs = []
+    half = 0.5 * load_config()["cbr"]["inertial_number"]
+    for name, extra in (("fast", []), ("slow", [f"cbr.inertial_number={half!r}"])):
+        args = ["cbr.piston_width=0.02", *extra]
+        assert cli.main(["-q", "cbr", cbr_sample, *sets(args), "--out",
+                         str(out / f"{name}.nc")]) == 0
+        with xr.open_dataset(out / f"{name}.nc") as ds:
+            runs.append(ds.load())
+    assert runs[1].attrs["piston_speed"] == pytest.approx(0.5 * runs[0].attrs["piston_speed"])
+    return runs
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="open (issue 6): the CBR is not quasi-static at the "
-                   "default speed (I = 1e-3 at 6.9 MPa, achieved 2e-3 to 3e-3): half the speed "
-                   "gave 1.49 % against 12.17 % on this mould, 12.3 % against 17.5 % on the "
-                   "default mould (docs/cli.md)")
-def test_halving_the_speed_keeps_the_cbr(test_run, cbr_sample, tmp_path):
-    ds, _ = test_run
-    out = tmp_path / "half.nc"
-    half = 0.5 * float(ds.attrs["piston_speed"])  # a float's repr, not numpy's
-    assert run_cbr(cbr_sample, out, [f"cbr.speed={half!r}"]) == 0
-    with xr.open_dataset(out) as slow:
-        assert abs(slow.attrs["cbr"] / ds.attrs["cbr"] - 1) < 0.03
+def test_halving_the_speed_keeps_the_bearing_pressure(rate_pair):
+    # the rate effect of the absolute local damping (contact.local_damping 0.7 in the
+    # penetration): the median piston pressure fell by 37 to 55 % on each halving of the speed
+    # (the default 1,993-disk mould from 1/8 to 1/64 of the former default speed, the 216-disk
+    # quick mould at the former default); with the default damping of the contacts the
+    # 1,993-disk mould gave 12.7 kPa at the default speed and at half of it, this mould 12.7
+    # and 14.0 kPa (+10 %). The median, not the mean: one jam under the piston (148 kPa for a
+    # millimetre at 11 mm at half the speed here) moves this mould's mean by 71 %.
+    fast, slow = (float(np.median(ds["piston_pressure"].values[1:])) for ds in rate_pair)
+    assert abs(slow / fast - 1) < 0.2
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="open (issue 6): the quasi-static curve is a sawtooth of "
+                   "+-30 % over 1 mm and the ASTM origin correction moves with it: CBR 0.226 % "
+                   "(correction 1.13 mm) against 0.207 % (2.33 mm) at half the speed on this "
+                   "mould (-8.6 %); -12 % / -18 % at 2.54 / 5.08 mm on the 1,993-disk mould "
+                   "(docs/cli.md)")
+def test_halving_the_speed_keeps_the_cbr(rate_pair):
+    fast, slow = rate_pair
+    assert abs(slow.attrs["cbr"] / fast.attrs["cbr"] - 1) < 0.03
 
 
 @pytest.mark.parametrize("override, culprit", [
