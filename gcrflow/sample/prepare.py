@@ -23,7 +23,15 @@
    within tolerance, and so on until the porosity ``1 - disk area / wall-enclosed area`` is at
    most ``prep.target_porosity``. Below ``prep.min_friction`` the target is out of reach
    (denser than frictionless disks pack): :class:`PrepareError` names the lowest porosity.
-4. The test contact law (``contact.*``) is set on the sample. The walls never move.
+4. Settling: the radii stop changing and the right and top walls become servo walls (PFC's
+   gain, ``prep.servo_alpha``) holding ``prep.stress`` each, the left and bottom walls fixed,
+   until both wall stresses are within ``prep.stress_tolerance`` of the target (so the stress
+   is isotropic: method.md asks |sxx - syy| / mean below 5 %) with the mean unbalanced force
+   below ``prep.unbalanced_tolerance``. A radius controller alone holds only the mean stress,
+   and a packing still creeping at low friction keeps it oscillating; the servo walls follow
+   the creep (they move by micro-strains: the sample's ``width`` and ``height`` are the final
+   wall positions).
+5. The test contact law (``contact.*``) is set on the sample.
 
 Output: the scene dataset (``scene_to_dataset`` with the last run's contacts) plus the
 attributes of ``shared/docs/datasets.md`` (``porosity``, ``coordination_number``, ...), a time
@@ -45,6 +53,7 @@ from gcrflow.engine import run
 from gcrflow.engine.state import Material, Scene, Walls
 from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.progress import Progress
+from gcrflow.lab.loading import servo_gain
 
 __all__ = ["PrepareError", "PrepareLoop", "prepare", "requested_diameters", "wall_stresses"]
 
@@ -172,6 +181,33 @@ def wall_stresses(result) -> np.ndarray:
 # the stage
 # --------------------------------------------------------------------------------------------
 
+#: the settling phase's servo walls (box walls: 0 bottom, 1 right, 2 top, 3 left)
+SETTLE_SERVO_WALLS = (1, 2)
+
+
+def _axis_stresses(sw: np.ndarray) -> tuple[float, float]:
+    """(sxx, syy) from the 4 box walls' stresses: the mean of the left and right walls, and
+    of the bottom and top."""
+    return 0.5 * float(sw[1] + sw[3]), 0.5 * float(sw[0] + sw[2])
+
+
+def _box_size(walls: Walls) -> tuple[float, float]:
+    """(width, height) enclosed by the box walls, which the settling servo moves."""
+    return float(walls.p0[1, 0] - walls.p0[3, 0]), float(walls.p0[2, 1] - walls.p0[0, 1])
+
+
+def _servo_settle(scene: Scene, result, stress: float, *, dt: float, alpha: float,
+                  vmax: float) -> None:
+    """Drive the right and top walls by the engine's servo to ``stress`` (Pa) during the
+    next chunk, with PFC's gain from each wall's current contacts."""
+    walls = scene.walls
+    length = np.hypot(*(walls.p1 - walls.p0).T)
+    for w in SETTLE_SERVO_WALLS:
+        walls.servo[w] = 1
+        walls.servo_force[w] = stress * length[w]
+        walls.servo_gain[w] = servo_gain(result, w, scene.material.kn, dt, alpha)
+        walls.servo_vmax[w] = vmax
+
 
 def _state_attrs(result, width: float, height: float) -> dict:
     from gcrflow.analysis import (
@@ -206,13 +242,18 @@ class PrepareLoop:
 
     cycle: int = 0  # cycles done
     steps: int = 0  # engine steps done
-    phase: str = "grow"  # "grow" (radius expansion) or "friction" (friction decrease)
+    phase: str = "grow"  # "grow" (radius expansion), "friction" (friction decrease) or
+    # "settle" (radii fixed, servo walls)
     relax: int = 0  # chunks run in the current friction step
     lowest: float = 1.0  # lowest porosity reached
     jammed: bool = False  # the stress has reached the target once: growth by the controller
     boost: float = 0.0  # growth step while the stress stays below the target (doubles per cycle)
     friction: float = 0.0  # inter-particle friction of the next cycle
     scale: float = 1.0  # common radius factor applied so far
+    # lowest critical step seen since jamming (0: none yet): a chunk's own estimate, from the
+    # contacts at its start, can be caught low on contacts (a packing creeping, a wall moving
+    # off) and the step it gives then exceeds the critical step of contacts made during it
+    dt_critical_min: float = 0.0
     porosity: float = math.nan  # of the last cycle
     stress: float = math.nan  # of the last cycle, Pa
 
@@ -236,6 +277,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
     target_stress = float(p["stress"])
     target_porosity = float(p["target_porosity"])
     tol = float(p["stress_tolerance"])
+    servo_alpha = float(p["servo_alpha"])
     kn = float(c["kn"])
     cap, gain = float(p["growth_rate"]), float(p["gain"])
     gas_cap = max(cap, float(p["gas_growth_rate"]))
@@ -279,13 +321,20 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                         interval_s=float(p["log_interval"]))
     result = None
     for cycle in range(st.cycle, int(p["max_cycles"])):
-        result = run(scene, chunk, dt_factor=dt_factor)
+        dt = dt_factor * st.dt_critical_min if st.dt_critical_min > 0.0 else None
+        result = run(scene, chunk, dt=dt, dt_factor=dt_factor)
         st.steps += chunk
         scene = result.scene
+        if st.jammed:
+            st.dt_critical_min = min(st.dt_critical_min or math.inf, float(result.dt_critical))
         if quench and not st.jammed:  # growth collisions would otherwise heat a gas of disks
             scene.vel[:] = 0.0
             scene.omega[:] = 0.0
-        stress = float(wall_stresses(result).mean())
+        sw = wall_stresses(result)
+        stress = float(sw.mean())
+        if st.phase == "settle":
+            width, height = _box_size(scene.walls)
+            area = width * height
         porosity = 1.0 - math.pi * float(np.sum(scene.radius**2)) / area
         # a gas's collisions right after a big growth step read as stress too: not a jam
         st.jammed = st.jammed or (stress >= target_stress and 1.0 - porosity >= gas_fraction)
@@ -293,16 +342,26 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         unbalanced = unbalanced_force_ratio(ct.i, ct.j, ct.fn, ct.ft, ct.nx, ct.ny, scene.count)
         st.lowest = min(st.lowest, porosity)
         at_stress = abs(stress - target_stress) <= tol * target_stress
-        # the sample is done only in quasi-static equilibrium: a stress read in a transient
-        # (a packing still rearranging) is lost on relaxation
-        settled = at_stress and unbalanced <= unbalanced_tol
         done = False
         if st.phase == "grow" and at_stress:
             st.phase, st.relax = "friction", 0
         elif st.phase == "friction":
             st.relax += 1
         if st.phase == "friction" and porosity <= target_porosity:
-            done = settled  # else relax at this friction, the radii holding the stress
+            # settle: radii fixed, servo walls; the box gets a margin, as the walls move
+            st.phase, st.relax = "settle", 0
+            margin = 2.0 * float(scene.radius.max())
+            scene.box = (-margin, width + margin, -margin, height + margin)
+        if st.phase == "settle":
+            # done only in quasi-static equilibrium with both axes at the stress: a stress read
+            # in a transient (a packing still rearranging) is lost on relaxation
+            done = (unbalanced <= unbalanced_tol
+                    and all(abs(s_axis - target_stress) <= tol * target_stress
+                            for s_axis in _axis_stresses(sw)))
+            if not done:
+                dt = float(result.dt)
+                _servo_settle(scene, result, target_stress, dt=dt, alpha=servo_alpha,
+                              vmax=cap * min(width, height) / (chunk * dt))
         elif st.phase == "friction" and (at_stress or st.relax >= int(p["relax_chunks"])):
             # next friction step
             st.friction *= float(p["friction_factor"])
@@ -315,7 +374,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             scene.material = replace(scene.material, friction=st.friction)
             st.relax = 0
         growth = 0.0
-        if not done:
+        if not done and st.phase != "settle":
             # proportional control on the jammed response ds = 2 kn g (2D) ...
             growth = gain * (target_stress - stress) / (2.0 * kn)
             if not st.jammed:  # ... the gas phase: the stiffness-based step would take forever
@@ -354,6 +413,17 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
 
     progress.close()
     final_friction = st.friction
+    # the sample's box is what its walls enclose, the walls plain again
+    scene.walls.servo[:] = 0
+    scene.walls.servo_force[:] = 0.0
+    scene.walls.servo_gain[:] = 0.0
+    scene.walls.servo_vmax[:] = 0.0
+    scene.walls.vel[:] = 0.0
+    width, height = _box_size(scene.walls)
+    if scene.box != (0.0, width, 0.0, height):  # the settling margin off: the contacts and
+        scene.box = (0.0, width, 0.0, height)  # the Love-Weber stress over the box, no step
+        result = run(scene, 0, dt=float(result.dt))
+        scene = result.scene
     scene.material = Material(
         kn=kn, ks=float(c["ks"]), friction=float(c["friction"]), density=float(c["density"]),
         wall_friction=float(c["wall_friction"]), local_damping=float(c["local_damping"]),

@@ -47,6 +47,9 @@ def test_cli_writes_contract_attributes(sample):
 def test_reaches_stress_and_porosity(sample):
     target = 1000.0
     assert abs(sample.attrs["wall_stress"] - target) <= STRESS_TOL * target
+    # each axis at the stress (the settling servo walls), so the stress is isotropic
+    for axis in ("wall_stress_x", "wall_stress_y"):
+        assert abs(sample.attrs[axis] - target) <= STRESS_TOL * target, axis
     # Love-Weber stress over the wall-enclosed area agrees with the walls (equilibrium)
     mean = 0.5 * (sample.attrs["stress_xx"] + sample.attrs["stress_yy"])
     assert abs(mean - sample.attrs["wall_stress"]) <= 0.05 * target

@@ -115,9 +115,6 @@ def test_base_diameter_larger_than_the_specimen_is_refused():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="open (issue 4): seed 1 gave fabric a < 0.05 but wall "
-                   "stresses x / y of 1083 / 992 Pa (8.7 %); the preparation controls the mean "
-                   "wall stress only, not its deviator")
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_prepared_sample_is_isotropic_over_seeds(seed):
     """method.md's isotropy check at its own tolerances (fabric a < 0.05, wall stresses within
