@@ -316,7 +316,7 @@ def biaxial(config: dict, sample: xr.Dataset, *, command: str | None = None,
     scene.walls = _walls(xl, xr, yb, yt, ext)
     margin = 2.0 * ext
     scene.box = (xl - margin, xr + margin, yb - margin, yt + margin)
-    scene.material = test_material(config)
+    scene.material = test_material(config, sample=scene.material)
     scene.vel[:] = 0.0
     scene.omega[:] = 0.0
     box_area = scene.area

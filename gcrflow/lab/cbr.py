@@ -339,7 +339,7 @@ def cbr(config: dict, sample: xr.Dataset, *, command: str | None = None,
     margin = up + 0.1 * width
     scene.box = (xl - margin, xr + margin, yb - margin, yt + 2.0 * margin)
     wall_friction = c["wall_friction"]
-    scene.material = test_material(config, wall_friction)
+    scene.material = test_material(config, wall_friction, sample=scene.material)
     scene.vel[:] = 0.0
     scene.omega[:] = 0.0
     target = float(c["inertial_number"])

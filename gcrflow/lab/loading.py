@@ -92,16 +92,25 @@ def specimen_box(scene: Scene) -> tuple[float, float, float, float]:
     return float(w.p0[3, 0]), float(w.p0[1, 0]), float(w.p0[0, 1]), float(w.p0[2, 1])
 
 
-def test_material(config: dict, wall_friction: float | None = None) -> Material:
+#: the bond law a clumped sample carries (``gcrflow clumps``, ``clumps.bond_*``): the tests
+#: keep it, since ``contact.*`` does not describe bonds
+BOND_LAW = ("bond_kn", "bond_ks", "bond_tensile_strength", "bond_shear_strength")
+
+
+def test_material(config: dict, wall_friction: float | None = None, *,
+                  sample: Material | None = None) -> Material:
     """The contact law of the tests (``contact.*``), local damping included; the sample's
-    preparation friction is replaced by the test friction."""
+    preparation friction is replaced by the test friction. The bond law of ``sample`` (the
+    bonded clusters of ``clumps.kind = bonded``) is kept: without it the bonds would carry
+    nothing and never break."""
     c = config["contact"]
+    bonds = {} if sample is None else {key: float(getattr(sample, key)) for key in BOND_LAW}
     return Material(
         kn=float(c["kn"]), ks=float(c["ks"]), friction=float(c["friction"]),
         density=float(c["density"]),
         wall_friction=float(c["wall_friction"] if wall_friction is None else wall_friction),
         rolling_friction=float(c["rolling_friction"]), damping_ratio=float(c["damping_ratio"]),
-        local_damping=float(c["local_damping"]),
+        local_damping=float(c["local_damping"]), **bonds,
     )
 
 
