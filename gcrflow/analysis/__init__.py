@@ -52,6 +52,7 @@ from .forces import (
     force_anisotropy_bins,
     force_anisotropy_tensor,
     mean_force_by_bin,
+    net_contact_forces,
     stress_force_fabric_ratio,
     unbalanced_force_ratio,
 )
@@ -104,6 +105,7 @@ __all__ = [
     "fourier_density",
     "love_weber_stress",
     "mean_force_by_bin",
+    "net_contact_forces",
     "mechanical_coordination_number",
     "minimum_image",
     "orientation_fabric",

@@ -191,6 +191,25 @@ def stress_force_fabric_ratio(
     return float(ratio)
 
 
+def net_contact_forces(
+    body_i: np.ndarray, body_j: np.ndarray, fx: np.ndarray, fy: np.ndarray, n_bodies: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Net contact force (N per unit thickness) on each of ``n_bodies`` bodies, ``(net_x, net_y)``.
+
+    Each contact's force ``(fx, fy)`` (of i on j, :func:`gcrflow.analysis.contact_forces`) acts
+    as -F on ``body_i`` and +F on ``body_j``; a wall end (``body_j < 0``) takes its own share.
+    Pass disk indices as bodies for per-disk sums; drop the contacts inside a clump beforehand
+    for per-body sums (:func:`gcrflow.analysis.contact_bodies`). The one summation shared by the
+    equilibrium measure and the VTK export.
+    """
+    pair = body_j >= 0
+    net_x = np.bincount(body_i, weights=-fx, minlength=n_bodies)
+    net_y = np.bincount(body_i, weights=-fy, minlength=n_bodies)
+    net_x += np.bincount(body_j[pair], weights=fx[pair], minlength=n_bodies)
+    net_y += np.bincount(body_j[pair], weights=fy[pair], minlength=n_bodies)
+    return net_x, net_y
+
+
 def unbalanced_force_ratio(
     contact_i: np.ndarray,
     contact_j: np.ndarray,
@@ -208,27 +227,22 @@ def unbalanced_force_ratio(
     A clump is one body (forces between its members cancel); wall contacts act on their
     particle only. No body forces are included (a gravity-free stage). Returns 0 without contacts.
     """
-    from .coordination import body_ids
+    from .coordination import _free_if_none, body_ids, contact_bodies
     from .stress import contact_forces
 
-    ci = np.asarray(contact_i, np.int64).ravel()
-    cj = np.asarray(contact_j, np.int64).ravel()
-    if ci.shape[0] == 0:
+    if np.asarray(contact_i).size == 0:
         return 0.0
     fx, fy = contact_forces(fn, ft, nx, ny)
-    body, n_bodies = body_ids(np.full(n_particles, -1) if clump is None else clump)
-    pp = cj >= 0
-    bi, bj = body[ci], body[np.where(pp, cj, 0)]
-    keep_j = pp & (bi != bj)
-    keep_i = ~pp | keep_j
-    net_x = np.bincount(bi[keep_i], weights=-fx[keep_i], minlength=n_bodies)
-    net_y = np.bincount(bi[keep_i], weights=-fy[keep_i], minlength=n_bodies)
-    net_x += np.bincount(bj[keep_j], weights=fx[keep_j], minlength=n_bodies)
-    net_y += np.bincount(bj[keep_j], weights=fy[keep_j], minlength=n_bodies)
+    clump = _free_if_none(clump, n_particles)
+    bi, bj, _, internal = contact_bodies(contact_i, contact_j, clump)
+    _, n_bodies = body_ids(clump)
+    keep = ~internal  # wall contacts and contacts between two bodies
+    bi, bj, fx, fy = bi[keep], bj[keep], fx[keep], fy[keep]
+    net_x, net_y = net_contact_forces(bi, bj, fx, fy, n_bodies)
     touched = np.zeros(n_bodies, bool)
-    touched[bi[keep_i]] = True
-    touched[bj[keep_j]] = True
-    mean_contact = float(np.mean(np.hypot(fx[keep_i], fy[keep_i]))) if keep_i.any() else 0.0
+    touched[bi] = True
+    touched[bj[bj >= 0]] = True
+    mean_contact = float(np.mean(np.hypot(fx, fy))) if keep.any() else 0.0
     if mean_contact == 0.0:
         return 0.0
     return float(np.mean(np.hypot(net_x[touched], net_y[touched])) / mean_contact)

@@ -64,22 +64,11 @@ def _polydata(points: np.ndarray, cells: np.ndarray, kind: str, data: dict[str, 
     return poly
 
 
-def _net_forces(i: np.ndarray, j: np.ndarray, fx: np.ndarray, fy: np.ndarray,
-                n: int) -> np.ndarray:
-    """Net contact force on each disk, (n, 3): -F on i, +F on j (F of i on j; walls take
-    theirs)."""
-    pair = j >= 0
-    net_x = np.bincount(i, weights=-fx, minlength=n)
-    net_y = np.bincount(i, weights=-fy, minlength=n)
-    net_x += np.bincount(j[pair], weights=fx[pair], minlength=n)
-    net_y += np.bincount(j[pair], weights=fy[pair], minlength=n)
-    return _xyz(net_x, net_y)
-
-
 def vtk_polydata(ds: xr.Dataset, source: str | os.PathLike | None = None) -> dict:
     """The ``vtkPolyData`` of a state: ``{"particles", "contacts", "walls"}``. The state and
     its contact list are checked first (:func:`gcrflow.io.scene.dataset_to_scene`, the checks
     of ``gcrflow analyze``), so a bad file is refused naming the variable and the value."""
+    from gcrflow.analysis.forces import net_contact_forces
     from gcrflow.analysis.state import _contacts, _period, _source
     from gcrflow.analysis.stress import contact_forces, minimum_image
     from gcrflow.io.scene import CONTACT_VARS, dataset_to_scene
@@ -121,7 +110,7 @@ def vtk_polydata(ds: xr.Dataset, source: str | os.PathLike | None = None) -> dic
         points, np.arange(n, dtype=np.int64).reshape(-1, 1), "vertex",
         {"radius": np.asarray(scene.radius, np.float64), "velocity": _xyz(vel[:, 0], vel[:, 1]),
          "omega": np.asarray(scene.omega, np.float64),
-         "force": _net_forces(i, j, fx, fy, n),
+         "force": _xyz(*net_contact_forces(i, j, fx, fy, n)),
          "clump": np.asarray(scene.clump, np.int32), "fixed": np.asarray(scene.fixed, np.int8),
          "id": np.arange(n, dtype=np.int32)})
 

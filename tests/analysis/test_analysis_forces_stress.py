@@ -12,9 +12,11 @@ from gcrflow.analysis import (
     force_anisotropy_tensor,
     love_weber_stress,
     mean_force_by_bin,
+    net_contact_forces,
     principal_stresses,
     stress_force_fabric_ratio,
     stress_ratio,
+    unbalanced_force_ratio,
 )
 
 
@@ -163,3 +165,22 @@ def test_stress_force_fabric_relation_on_sample(sample_axial):
     )
     with pytest.raises(ValueError):
         stress_force_fabric_ratio(0.2, 0.3, 0.1, 50.0)
+
+
+def test_net_contact_forces_and_unbalanced_ratio_by_hand():
+    """Three disks in a row, 1-2 one clump: disk 0 pushes 1 with 2 N along +x, 1 pushes 2 with
+    2 N, a wall pushes disk 2 back with 1 N. Per disk: -2, 0, +1 (N); the clump contact cancels
+    in the per-body sum: body {0} -2, clump {1, 2} +1; ratio mean(2, 1) / mean(2, 1) = 1."""
+    ci = np.array([0, 1, 2])
+    cj = np.array([1, 2, -1])
+    fn = np.array([2.0, 2.0, 1.0])  # disk 2 presses the wall (+x) with 1 N
+    ft = np.zeros(3)
+    nx, ny = np.ones(3), np.zeros(3)
+    fx, fy = fn * nx, fn * ny
+    net_x, net_y = net_contact_forces(ci, cj, fx, fy, 3)
+    np.testing.assert_array_equal(net_x, [-2.0, 0.0, 1.0])
+    np.testing.assert_array_equal(net_y, 0.0)
+    clump = np.array([-1, 7, 7])
+    assert unbalanced_force_ratio(ci, cj, fn, ft, nx, ny, 3, clump) == pytest.approx(1.0)
+    # free disks: disk 1 is balanced but carries contacts: mean(2, 0, 1) / mean(2, 2, 1)
+    assert unbalanced_force_ratio(ci, cj, fn, ft, nx, ny, 3) == pytest.approx(1.0 / (5.0 / 3.0))
