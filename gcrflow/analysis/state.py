@@ -24,7 +24,13 @@ import os
 import numpy as np
 import xarray as xr
 
-from gcrflow.io.scene import CONTACT_VARS, SceneError, _Checker, dataset_to_scene
+from gcrflow.io.scene import (
+    REQUIRED_CONTACT_VARS,
+    dataset_contacts,
+    dataset_source,
+    dataset_to_scene,
+    scene_period,
+)
 
 from .analyze import ANALYZE_KEYS, ANALYZE_UNITS, analyze_state
 from .chains import force_chains
@@ -44,8 +50,6 @@ __all__ = [
 ]
 
 NBINS = 36
-#: contact variables without which a state cannot be analysed (``cx``, ``cy`` are optional)
-REQUIRED_CONTACT_VARS = ("contact_i", "contact_j", "fn", "ft", "nx", "ny")
 #: the variables on dimension ``bin``; every other key of ANALYZE_KEYS is a global attribute
 BIN_VARIABLES = ("bin_center", "contact_normal_pdf", "mean_normal_force",
                  "mean_tangential_force")
@@ -93,40 +97,6 @@ EXTRA_UNITS: dict[str, str] = {
     "zone_depth": "m",
 }
 
-def _source(ds: xr.Dataset, source) -> str:
-    if source is not None:
-        return os.fspath(source)
-    return str(ds.encoding["source"]) if ds.encoding.get("source") else "<dataset>"
-
-
-def _period(scene):
-    xmin, xmax, ymin, ymax = scene.box
-    period = ((xmax - xmin) if scene.periodic[0] else None,
-              (ymax - ymin) if scene.periodic[1] else None)
-    return None if period == (None, None) else period
-
-
-def _contacts(ds: xr.Dataset, src: str, n: int, n_walls: int) -> dict[str, np.ndarray]:
-    """The contact list, checked like the rest of the scene (SceneError naming the culprit)."""
-    ck = _Checker(ds, src)
-    if not any(name in ds.variables for name in CONTACT_VARS):
-        raise SceneError(
-            f"{src}: variable 'contact_i': required variable is missing (the file has no "
-            f"contact list: {', '.join(REQUIRED_CONTACT_VARS)}; analyse a state written by "
-            "'gcrflow run')"
-        )
-    c = ck.group(CONTACT_VARS, "contact", REQUIRED_CONTACT_VARS)
-    ck.index_range(c, "contact_i", 0, n, "contact")
-    ck.index_range(c, "contact_j", 0, n, "contact", allow_walls=n_walls)
-    ck.finite(c, [k for k in c if k not in ("contact_i", "contact_j")], "contact")
-    norm = np.hypot(c["nx"], c["ny"])
-    bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-6)
-    if bad.size:
-        k = bad[0]
-        raise SceneError(f"{src}: variable 'nx': contact {k} has |(nx, ny)| = {float(norm[k])!r} "
-                         "(must be a unit normal)")
-    return c
-
 
 def analyze_dataset(
     ds: xr.Dataset,
@@ -145,13 +115,13 @@ def analyze_dataset(
     ``piston_depth`` (piston widths) and ``wall_band`` (specimen widths) size the zone of a
     saved CBR or biaxial state (:mod:`gcrflow.analysis.zones`; attribute ``zone``).
     """
-    src = _source(ds, source)
+    src = dataset_source(ds, source)
     scene = dataset_to_scene(ds, source=src)
     if mu is None:
         mu = float(scene.material.friction)
     elif not (np.isfinite(mu) and mu >= 0):
         raise ValueError(f"mu must be a finite number >= 0, got {mu!r}")
-    c = _contacts(ds, src, scene.count, scene.walls.count)
+    c = dataset_contacts(ds, scene, src)
     ci, cj = c["contact_i"], c["contact_j"]
     fn, ft, nx, ny = c["fn"], c["ft"], c["nx"], c["ny"]
     cx, cy = c.get("cx"), c.get("cy")
@@ -159,7 +129,7 @@ def analyze_dataset(
         cx = cy = None
     pos = np.asarray(scene.pos)
     x, y, radius, clump = pos[:, 0], pos[:, 1], np.asarray(scene.radius), np.asarray(scene.clump)
-    period = _period(scene)
+    period = scene_period(scene)
     bond_broken = scene.bonds.broken if scene.bonds.count else None
 
     res = analyze_state(ci, cj, fn, ft, nx, ny, clump, mu=mu, bond_broken=bond_broken,
@@ -265,12 +235,12 @@ def analysis_figures(
     """
     from .figures import force_chain_map, rose_diagram
 
-    src = _source(ds, source)
+    src = dataset_source(ds, source)
     name = os.path.basename(src)
     scene = dataset_to_scene(ds, source=src)
-    c = _contacts(ds, src, scene.count, scene.walls.count)
+    c = dataset_contacts(ds, scene, src)
     pos = np.asarray(scene.pos)
-    period = _period(scene)
+    period = scene_period(scene)
     b = scene.bonds
     broken = np.asarray(b.broken) != 0 if b.count else np.zeros(0, bool)
     rose = rose_diagram(

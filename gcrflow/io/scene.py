@@ -38,6 +38,10 @@ __all__ = [
     "SceneError",
     "scene_to_dataset",
     "dataset_to_scene",
+    "dataset_source",
+    "dataset_contacts",
+    "scene_period",
+    "REQUIRED_CONTACT_VARS",
     "read_scene",
     "open_scene_dataset",
     "write_dataset",
@@ -112,6 +116,8 @@ CONTACT_VARS = {
     "cx": (F8, "m", "contact point x"),
     "cy": (F8, "m", "contact point y"),
 }
+#: the contact variables a state must carry to be analysed (``cx``, ``cy`` are optional)
+REQUIRED_CONTACT_VARS = ("contact_i", "contact_j", "fn", "ft", "nx", "ny")
 #: the engine's loop state for an exact restart (engine ``RestartState``): written only while it
 #: belongs to the scene (its fingerprint matches), ignored when it does not
 RESTART_PARTICLE_VARS = {
@@ -507,6 +513,51 @@ def _check_overlapping_walls(ck: _Checker, w: dict) -> None:
                               "feel both)")
 
 
+def dataset_source(ds: xr.Dataset, source: str | os.PathLike | None = None) -> str:
+    """The name the checks give ``ds`` in their errors: ``source``, else the file it was read
+    from, else ``"<dataset>"``."""
+    if source is not None:
+        return str(source)
+    return str(ds.encoding["source"]) if ds.encoding.get("source") else "<dataset>"
+
+
+def scene_period(scene: Scene) -> tuple[float | None, float | None] | None:
+    """The periodic lengths ``(Lx, Ly)`` of the scene's box (m; None along a bounded axis), or
+    None when neither axis is periodic: the ``period`` of the analysis' minimum image."""
+    xmin, xmax, ymin, ymax = scene.box
+    period = ((xmax - xmin) if scene.periodic[0] else None,
+              (ymax - ymin) if scene.periodic[1] else None)
+    return None if period == (None, None) else period
+
+
+def dataset_contacts(ds: xr.Dataset, scene: Scene,
+                     source: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
+    """The contact list of a written state ``ds`` (of ``scene``), checked like the rest of the
+    scene: indices in range (walls ``-1 - w``), finite values, unit normals. Raises
+    :class:`SceneError` naming ``source`` (:func:`dataset_source`), the variable and the value,
+    also when ``ds`` has no contact list."""
+    src = dataset_source(ds, source)
+    ck = _Checker(ds, src)
+    if not any(name in ds.variables for name in CONTACT_VARS):
+        raise SceneError(
+            f"{src}: variable 'contact_i': required variable is missing (the file has no "
+            f"contact list: {', '.join(REQUIRED_CONTACT_VARS)}; analyse a state written by "
+            "'gcrflow run')"
+        )
+    n = scene.count
+    c = ck.group(CONTACT_VARS, "contact", REQUIRED_CONTACT_VARS)
+    ck.index_range(c, "contact_i", 0, n, "contact")
+    ck.index_range(c, "contact_j", 0, n, "contact", allow_walls=scene.walls.count)
+    ck.finite(c, [k for k in c if k not in ("contact_i", "contact_j")], "contact")
+    norm = np.hypot(c["nx"], c["ny"])
+    bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-6)
+    if bad.size:
+        k = bad[0]
+        raise SceneError(f"{src}: variable 'nx': contact {k} has |(nx, ny)| = {float(norm[k])!r} "
+                         "(must be a unit normal)")
+    return c
+
+
 def dataset_to_scene(ds: xr.Dataset, source: str | os.PathLike | None = None) -> Scene:
     """The exact inverse of :func:`scene_to_dataset`: a new :class:`Scene` (arrays copied).
 
@@ -514,9 +565,7 @@ def dataset_to_scene(ds: xr.Dataset, source: str | os.PathLike | None = None) ->
     :class:`SceneError` naming ``source`` (default ``"<dataset>"``), the variable or
     attribute and the bad value when the dataset is not a valid scene.
     """
-    src = str(source) if source is not None else (
-        str(ds.encoding.get("source")) if ds.encoding.get("source") else "<dataset>"
-    )
+    src = dataset_source(ds, source)
     ck = _Checker(ds, src)
 
     p = ck.group(PARTICLE_VARS, "particle", REQUIRED_PARTICLE_VARS, {"fixed": 0},

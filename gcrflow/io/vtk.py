@@ -69,11 +69,16 @@ def vtk_polydata(ds: xr.Dataset, source: str | os.PathLike | None = None) -> dic
     its contact list are checked first (:func:`gcrflow.io.scene.dataset_to_scene`, the checks
     of ``gcrflow analyze``), so a bad file is refused naming the variable and the value."""
     from gcrflow.analysis.forces import net_contact_forces
-    from gcrflow.analysis.state import _contacts, _period, _source
     from gcrflow.analysis.stress import contact_forces, minimum_image
-    from gcrflow.io.scene import CONTACT_VARS, dataset_to_scene
+    from gcrflow.io.scene import (
+        CONTACT_VARS,
+        dataset_contacts,
+        dataset_source,
+        dataset_to_scene,
+        scene_period,
+    )
 
-    src = _source(ds, source)
+    src = dataset_source(ds, source)
     scene = dataset_to_scene(ds, source=src)
     n = scene.count
     pos = np.asarray(scene.pos, np.float64)
@@ -81,7 +86,7 @@ def vtk_polydata(ds: xr.Dataset, source: str | os.PathLike | None = None) -> dic
     points = _xyz(pos[:, 0], pos[:, 1])
 
     if any(name in ds.variables for name in CONTACT_VARS):
-        c = _contacts(ds, src, n, scene.walls.count)
+        c = dataset_contacts(ds, scene, src)
     else:  # an input scene: no contact list, the same arrays without cells
         c = {name: np.zeros(0) for name in ("contact_i", "contact_j", "fn", "ft", "nx", "ny")}
     i = c["contact_i"].astype(np.int64)
@@ -93,7 +98,7 @@ def vtk_polydata(ds: xr.Dataset, source: str | os.PathLike | None = None) -> dic
     jj = np.where(wall, 0, j)
     # a contact's line ends at j, or at its own extra point: the contact point of a wall
     # contact (the disk surface along n without cx, cy), j's image across a periodic side
-    dx, dy = minimum_image(pos[jj, 0] - pos[i, 0], pos[jj, 1] - pos[i, 1], _period(scene))
+    dx, dy = minimum_image(pos[jj, 0] - pos[i, 0], pos[jj, 1] - pos[i, 1], scene_period(scene))
     image = ~wall & ((dx != pos[jj, 0] - pos[i, 0]) | (dy != pos[jj, 1] - pos[i, 1]))
     r = np.asarray(scene.radius, np.float64)[i]
     ex = np.where(wall, c["cx"] if "cx" in c else pos[i, 0] + r * nx, pos[i, 0] + dx)
