@@ -48,6 +48,11 @@ class _Parser(argparse.ArgumentParser):
         raise CLIError(f"{message} (see '{self.prog} --help')")
 
 
+def _cannot_write(what, exc: OSError) -> CLIError:
+    """The one-line error of a failed write: ``WHAT: cannot write (reason)``."""
+    return CLIError(f"{what}: cannot write ({exc.strerror or exc})")
+
+
 # --------------------------------------------------------------------------------------------
 # argument types
 # --------------------------------------------------------------------------------------------
@@ -285,7 +290,7 @@ def _write_output(result, out: Path, provenance: dict) -> None:
     try:
         write_dataset(ds, out)
     except OSError as exc:
-        raise CLIError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        raise _cannot_write(f"--out {out}", exc) from None
 
 
 def _command_line(argv: Sequence[str]) -> str:
@@ -453,8 +458,7 @@ def cmd_analyze(args, argv) -> int:
             with contextlib.suppress(OSError):
                 args.figures.rmdir()
         if isinstance(exc, OSError):
-            what = exc.filename if exc.filename else args.out
-            raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
+            raise _cannot_write(exc.filename or args.out, exc) from None
         raise
     log.info("wrote %s: %d contacts between %d bodies, coordination %.4g, fabric a %.4g, "
              "stress_xx = %.4g Pa, stress_yy = %.4g Pa", args.out, result.attrs["contacts"],
@@ -522,15 +526,23 @@ STAGES: tuple[Stage, ...] = (
 )
 
 
+def _add_config_options(p: argparse.ArgumentParser, uses: str = "",
+                        example: str = "prep.stress=2000") -> None:
+    """``--config`` and ``--set``: the config of a command (:func:`gcrflow.config.load_config`
+    takes ``args.config``, ``args.overrides``); ``uses`` says which keys it reads."""
+    p.add_argument("--config", default=None, metavar="FILE.yaml",
+                   help=f"study config (default params/config.yaml){uses}")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one dotted config key (repeatable)"
+                        + (f", e.g. {example}" if example else ""))
+
+
 def _add_stage_parser(sub, stage: Stage) -> None:
     p = sub.add_parser(stage.name, help=stage.help, description=stage.description)
     for metavar in stage.inputs:
         p.add_argument(metavar.split(".")[0].lower(), metavar=metavar,
                        help=f"input file ({metavar})")
-    p.add_argument("--config", default=None, metavar="FILE.yaml",
-                   help="study config (default params/config.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one dotted config key (repeatable), e.g. prep.stress=2000")
+    _add_config_options(p)
     p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
                    help="output file (written at the end, atomically; extra datasets of the "
                         "stage go beside it as OUT_name.nc)")
@@ -579,8 +591,7 @@ def cmd_stage(args, argv) -> int:
     try:
         paths = write_stage_output(output, args.out)
     except OSError as exc:
-        what = exc.filename if exc.filename else args.out
-        raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
+        raise _cannot_write(exc.filename or args.out, exc) from None
     if resumable:  # the output is complete: its checkpoint has served
         resumable["checkpoint"].unlink(missing_ok=True)
     main = output.main
@@ -626,10 +637,7 @@ def _add_study_parsers(sub) -> None:
         "merge", help="merge a study's runs into the study dataset (results/study.nc)",
         description="Read every file of every run of the study table (the run directories "
                     "under --runs, as the Snakefile names them) and write the study dataset.")
-    p.add_argument("--config", default=None, metavar="FILE.yaml",
-                   help="study config (default params/config.yaml): seed, study.*")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one dotted config key (repeatable)")
+    _add_config_options(p, uses=": seed, study.*", example="")
     p.add_argument("--table", required=True, metavar="STUDY.tsv", help="the study table")
     p.add_argument("--runs", required=True, type=Path, metavar="DIR",
                    help="directory holding one directory per run")
@@ -721,7 +729,7 @@ def cmd_merge(args, argv) -> int:
     try:
         write_stage_output(ds, args.out)
     except OSError as exc:
-        raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
+        raise _cannot_write(args.out, exc) from None
     log.info("wrote %s: %d runs (%d failed) x %d confinements", args.out, ds.sizes["run"],
              ds.attrs["failed_runs"], ds.sizes["confining"])
     return EXIT_OK
@@ -759,8 +767,7 @@ def cmd_report(args, argv) -> int:
             stack.enter_context(atomic_path(args.out)).write_text(report.html,
                                                                   encoding="utf-8")
     except OSError as exc:
-        what = exc.filename if exc.filename else args.out
-        raise CLIError(f"{what}: cannot write ({exc.strerror or exc})") from None
+        raise _cannot_write(exc.filename or args.out, exc) from None
     log.info("wrote %s (%d figures, %.0f kB)", args.out, len(report.figures),
              len(report.html) / 1e3)
     return EXIT_OK
@@ -789,7 +796,7 @@ def cmd_export(args, argv) -> int:
     except ValueError as exc:  # a bad state (SceneError) or file name
         raise CLIError(str(exc)) from None
     except OSError as exc:
-        raise CLIError(f"{args.out}: cannot write ({exc.strerror or exc})") from None
+        raise _cannot_write(args.out, exc) from None
     log.info("wrote %s", ", ".join(map(str, paths)))
     return EXIT_OK
 
@@ -844,7 +851,7 @@ def cmd_bench(args, argv) -> int:
         try:
             bench.write_json(result, args.out)
         except OSError as exc:
-            raise CLIError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
+            raise _cannot_write(f"--out {args.out}", exc) from None
         log.info("wrote %s", args.out)
     if failed:
         raise CLIError("end states of gcrflow and LAMMPS disagree: " + "; ".join(failed))
