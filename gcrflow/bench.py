@@ -747,18 +747,13 @@ def run_benchmark(sizes: list[tuple[int, int]], threads: list[int], *, repeats: 
     ``profile_size``; "memory" and "order" also at the largest size.
     """
     from gcrflow.engine import run
+    from gcrflow.io.directory import work_dir
     from gcrflow.io.lammps import write_lammps_data
     from gcrflow.io.scene import write_scene
 
     say = progress or log.info
     quiet = quiet or Quiet()
-    tmp = None
-    if workdir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="gcrflow-bench-")
-        work = Path(tmp.name)
-    else:
-        work = Path(workdir)
-        work.mkdir(parents=True, exist_ok=True)
+    work, tmp = work_dir(workdir, "gcrflow-bench-")
     do_lammps = "lammps" not in skip
     if do_lammps:
         for r in threads:

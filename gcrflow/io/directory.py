@@ -1,5 +1,6 @@
 """Atomic replacement of a whole output directory (the report's figures, the RO-Crate): the
-directory twin of :func:`gcrflow.io.atomic.atomic_path`."""
+directory twin of :func:`gcrflow.io.atomic.atomic_path`; and the scratch directory of the
+LAMMPS runs and the benchmark (:func:`work_dir`)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,20 @@ from pathlib import Path
 
 from gcrflow.io.atomic import _fsync_dir
 
-__all__ = ["atomic_dir"]
+__all__ = ["atomic_dir", "work_dir"]
+
+
+def work_dir(workdir: str | os.PathLike | None,
+             prefix: str) -> tuple[Path, tempfile.TemporaryDirectory | None]:
+    """A directory for scratch files: ``workdir`` (created with its parents if missing, and
+    kept), or for None a new temporary directory named ``prefix...``. Returns the path and the
+    :class:`tempfile.TemporaryDirectory` the caller cleans up (None for a given ``workdir``)."""
+    if workdir is None:
+        tmp = tempfile.TemporaryDirectory(prefix=prefix)
+        return Path(tmp.name), tmp
+    work = Path(workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    return work, None
 
 
 @contextlib.contextmanager

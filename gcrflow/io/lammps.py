@@ -45,13 +45,13 @@ import os
 import re
 import shutil
 import subprocess
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from gcrflow.engine.state import Scene
+from gcrflow.io.directory import work_dir
 
 __all__ = [
     "LammpsError",
@@ -381,13 +381,7 @@ def run_lammps(
     env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
     env.setdefault("OMPI_MCA_rmaps_base_oversubscribe", "1")
 
-    tmp = None
-    if workdir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="gcrflow-lammps-")
-        work = Path(tmp.name)
-    else:
-        work = Path(workdir)
-        work.mkdir(parents=True, exist_ok=True)
+    work, tmp = work_dir(workdir, "gcrflow-lammps-")
     try:
         write_lammps_data(scene, work / "data.lmp")
         (work / "in.lammps").write_text(script)
