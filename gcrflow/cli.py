@@ -755,7 +755,8 @@ def cmd_report(args, argv) -> int:
         with xr.open_dataset(study_path) as ds:
             report = study_report(ds.load(), states=states, lab=lab, lab_source=args.lab,
                                   benchmarks=args.benchmarks, report_run=args.run,
-                                  calibration=calibration, calibration_source=args.calibration)
+                                  calibration=calibration, calibration_source=args.calibration,
+                                  study_source=args.study)
     except (OSError, ValueError, KeyError) as exc:
         raise CLIError(f"report: {exc}") from None
     try:  # the page and the figures together, all or nothing

@@ -310,13 +310,14 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
                  lab: pd.DataFrame | None = None, lab_source: str | None = None,
                  benchmarks: str | os.PathLike | None = None, report_run: int = 0,
                  calibration: xr.Dataset | None = None,
-                 calibration_source: str | None = None) -> Report:
+                 calibration_source: str | None = None,
+                 study_source: str = "results/study.nc") -> Report:
     """The report page of ``study`` (module notes). ``states`` are the saved state files whose
     rose diagrams and force-chain maps are drawn; ``lab`` the lab table
     (:func:`load_lab_table`); ``benchmarks`` the workflow's benchmark directory;
     ``report_run`` the run whose Mohr circles are drawn; ``calibration`` the dataset of
     ``gcrflow calibrate`` (:mod:`gcrflow.report.calibration`), read from
-    ``calibration_source``."""
+    ``calibration_source``; ``study_source`` is the path the page tells a reader to open."""
     import jinja2
 
     from gcrflow.report.findings import findings_figures, study_findings
@@ -351,5 +352,6 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
         lab=lab_agreement(study, lab) if lab is not None else None, lab_source=lab_source,
         calibration=calibration_part.context,
         times=times, report_run=str(study["run_id"].values[report_run]), findings=findings,
+        study_source=str(study_source),
     )
     return Report(html=html, figures=pngs)
