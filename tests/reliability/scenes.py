@@ -3,10 +3,17 @@ few dozen disks so that a run of a few hundred steps takes milliseconds once com
 
 from __future__ import annotations
 
+import contextlib
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
 import numpy as np
+import pytest
 import xarray as xr
 
 from gcrflow.engine.state import Bonds, Material, Scene, Walls
+from gcrflow.io.checkpoint import Checkpoint
 
 R = 2e-3  # m, base radius
 #: `prepare` on a 12 mm box of about 20 disks grown fast: about 100 cycles, a second or two
@@ -14,6 +21,23 @@ TINY = ["sample.width=0.012", "sample.height=0.012", "sample.base_diameter=0.002
         "prep.target_porosity=0.5", "prep.initial_fraction=0.8", "prep.growth_rate=0.01"]
 #: provenance attributes that differ between any two runs of the same command
 VOLATILE = {"created", "date_created", "wall_time_s", "history", "git_commit", "command"}
+
+
+@contextlib.contextmanager
+def checkpoint_copies(folder: Path) -> Iterator[list[Path]]:
+    """Inside the block every checkpoint a stage saves is also copied to ``folder/copyK.nc``;
+    yields the list of the copies (in saving order), to resume from any of them."""
+    copies: list[Path] = []
+    save = Checkpoint.save
+
+    def keep(self, *args, **kw):
+        save(self, *args, **kw)
+        copies.append(folder / f"copy{len(copies)}.nc")
+        shutil.copy(self.path, copies[-1])
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Checkpoint, "save", keep)
+        yield copies
 
 
 def material(**kw) -> Material:

@@ -24,7 +24,15 @@ from gcrflow.io import checkpoint as ck
 from gcrflow.io.checkpoint import Checkpoint, CheckpointError, checkpoint_path
 from gcrflow.sample.prepare import prepare
 
-from .scenes import TINY, differences, pile, result_bits, same_output, scene_bits
+from .scenes import (
+    TINY,
+    checkpoint_copies,
+    differences,
+    pile,
+    result_bits,
+    same_output,
+    scene_bits,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 #: a 16 mm box of about 40 disks in shorter chunks: a few seconds, long enough to be killed
@@ -99,19 +107,10 @@ def test_disabled_without_path_or_interval(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_prepare_resumed_from_a_middle_checkpoint_is_bit_identical(tmp_path, monkeypatch):
+def test_prepare_resumed_from_a_middle_checkpoint_is_bit_identical(tmp_path):
     config = load_config(None, [*TINY, "checkpoint.interval_s=1e-6"])
-    copies: list[Path] = []
-    save = Checkpoint.save
-
-    def keep(self, *args, **kw):
-        save(self, *args, **kw)
-        copies.append(tmp_path / f"copy{len(copies)}.nc")
-        shutil.copy(self.path, copies[-1])
-
-    monkeypatch.setattr(Checkpoint, "save", keep)
-    whole = prepare(config, checkpoint=tmp_path / "a.checkpoint.nc")
-    monkeypatch.setattr(Checkpoint, "save", save)
+    with checkpoint_copies(tmp_path) as copies:
+        whole = prepare(config, checkpoint=tmp_path / "a.checkpoint.nc")
     assert len(copies) == int(whole.attrs["prep_cycles"]) - 1  # every cycle but the last
     middle = tmp_path / "b.checkpoint.nc"
     shutil.copy(copies[len(copies) // 2], middle)

@@ -9,13 +9,12 @@ import shutil
 import pytest
 
 from gcrflow.config import load_config
-from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.scene import write_dataset
 from gcrflow.lab.biaxial import biaxial
 from gcrflow.lab.cbr import cbr
 from gcrflow.sample.prepare import prepare
 
-from .scenes import TINY, same_output
+from .scenes import TINY, checkpoint_copies, same_output
 
 STAGES = {
     "biaxial": (biaxial, ["biaxial.max_strain=0.01"]),
@@ -24,24 +23,15 @@ STAGES = {
 
 
 @pytest.mark.parametrize("name", sorted(STAGES))
-def test_lab_test_resumed_mid_way_is_bit_identical(name, tmp_path, monkeypatch):
+def test_lab_test_resumed_mid_way_is_bit_identical(name, tmp_path):
     function, sets = STAGES[name]
     sample_path = tmp_path / "sample.nc"
     sample = prepare(load_config(None, [*TINY, f"sample.geometry={name}"]))
     write_dataset(sample, sample_path)
     config = load_config(None, [*sets, "checkpoint.interval_s=1e-6"])
-    copies = []
-    save = Checkpoint.save
-
-    def keep(self, *args, **kw):
-        save(self, *args, **kw)
-        copies.append(tmp_path / f"copy{len(copies)}.nc")
-        shutil.copy(self.path, copies[-1])
-
-    monkeypatch.setattr(Checkpoint, "save", keep)
-    whole = function(config, sample, sources=[sample_path],
-                     checkpoint=tmp_path / "a.checkpoint.nc")
-    monkeypatch.setattr(Checkpoint, "save", save)
+    with checkpoint_copies(tmp_path) as copies:
+        whole = function(config, sample, sources=[sample_path],
+                         checkpoint=tmp_path / "a.checkpoint.nc")
     assert len(copies) > 4
     for k in (len(copies) // 3, 2 * len(copies) // 3):  # phases and saved states differ
         middle = tmp_path / f"b{k}.checkpoint.nc"
