@@ -64,6 +64,12 @@ __all__ = ["CBR_ATTRS", "CBR_SERIES", "CBRTest", "CBRValues", "cbr", "cbr_values
 #: the standard pressures of crushed stone at 2.54 mm and 5.08 mm (ASTM D1883), Pa
 STANDARD_PRESSURE = {0.00254: 6.9e6, 0.00508: 10.3e6}
 
+#: the seating's servo speed cap is cbr.servo_vmax_factor times the piston speed of this
+#: inertial number at this pressure (the former default piston speed, 0.843 m/s on the default
+#: mould), whatever the penetration speed: the seating's rate is not what the test measures,
+#: and at the slow quasi-static speed a tiny mould did not seat in cbr.seating_max_chunks
+SEATING_INERTIAL_NUMBER, SEATING_PRESSURE = 1e-3, 6.9e6
+
 BOTTOM, RIGHT, PISTON, LEFT, PISTON_LEFT, PISTON_RIGHT, PLATE_LEFT, PLATE_RIGHT = range(8)
 PISTON_WALLS = (PISTON, PISTON_LEFT, PISTON_RIGHT)
 PLATES = (PLATE_LEFT, PLATE_RIGHT)
@@ -205,7 +211,8 @@ class CBRTest(LoadingTest):
 
     name = "cbr"
 
-    def __init__(self, config: dict, scene, xl: float, xr: float, speed: float):
+    def __init__(self, config: dict, scene, xl: float, xr: float, speed: float,
+                 seating_speed: float):
         c = config["cbr"]
         self.surcharge = float(c["surcharge"])
         self.width = float(c["piston_width"])
@@ -221,6 +228,7 @@ class CBRTest(LoadingTest):
         self.save = list(c["save_states"])
         self.speed = speed
         self.vmax = float(c["servo_vmax_factor"]) * speed
+        self.seating_vmax = float(c["servo_vmax_factor"]) * seating_speed
         m = self.seating_material = scene.material
         local, viscous = c["local_damping"], c["damping_ratio"]
         self.penetration_material = replace(
@@ -235,12 +243,13 @@ class CBRTest(LoadingTest):
         state.scene.material = (self.seating_material if state.phase == "seat"
                                 else self.penetration_material)
         dt = next_dt(state, self.dt_factor)
+        vmax = self.seating_vmax if state.phase == "seat" else self.vmax
         for w in PLATES:
             servo_wall(state, w, self.surcharge * self.plate_length, dt=dt, alpha=self.alpha,
-                       vmax=self.vmax)
+                       vmax=vmax)
         if state.phase == "seat":
             servo_wall(state, PISTON, self.surcharge * self.width, dt=dt, alpha=self.alpha,
-                       vmax=self.vmax)
+                       vmax=vmax)
         else:
             for w in PISTON_WALLS:
                 walls.servo[w] = 0
@@ -349,7 +358,9 @@ def cbr(config: dict, sample: xr.Dataset, *, command: str | None = None,
                                            float(c["reference_pressure"]))
     else:
         speed = float(c["speed"])
-    test = CBRTest(config, scene, xl, xr, speed)
+    seating = piston * quasi_static_rate(SEATING_INERTIAL_NUMBER, diameter,
+                                         scene.material.density, SEATING_PRESSURE)
+    test = CBRTest(config, scene, xl, xr, speed, seating)
     state = LoadingState(scene=scene, phase="seat")
     ckpt = Checkpoint.for_stage("cbr", config, sources, path=checkpoint)
     resume_loading(state, ckpt)
