@@ -18,7 +18,10 @@ from .scenes import TINY, checkpoint_copies, same_output
 
 STAGES = {
     "biaxial": (biaxial, ["biaxial.max_strain=0.01"]),
-    "cbr": (cbr, ["cbr.piston_width=0.004", "cbr.max_penetration=0.0008"]),
+    # a faster piston than the quasi-static default: the resume, not the bearing, is tested,
+    # and a checkpoint is written every chunk
+    "cbr": (cbr, ["cbr.piston_width=0.004", "cbr.max_penetration=0.0008",
+                  "cbr.inertial_number=0.004"]),
 }
 
 
