@@ -24,6 +24,7 @@ from gcrflow.engine import Material, RunResult, Scene, critical_time_step, run
 
 __all__ = [
     "LabError",
+    "drive_servo",
     "LoadingState",
     "LoadingTest",
     "inertial_number",
@@ -153,15 +154,25 @@ def servo_gain(result: RunResult | None, wall: int, kn: float, dt: float,
     return alpha / (kn * max(n, 1) * dt)
 
 
+def drive_servo(scene: Scene, result: RunResult | None, wall: int, force: float, *,
+                dt: float, alpha: float, vmax: float) -> None:
+    """Set ``wall`` of ``scene`` to be driven by the engine's servo towards the compressive
+    force ``force`` (N/m) during the next chunk, with :func:`servo_gain` from ``result``'s
+    contacts and the speed cap ``vmax`` (m/s)."""
+    walls = scene.walls
+    walls.servo[wall] = 1
+    walls.servo_force[wall] = force
+    walls.servo_gain[wall] = servo_gain(result, wall, scene.material.kn, dt, alpha)
+    walls.servo_vmax[wall] = vmax
+
+
 def servo_wall(state: LoadingState, wall: int, target: float, *, dt: float, alpha: float,
                vmax: float) -> None:
     """Drive ``wall`` by the engine's servo towards the compressive force ``target`` (N/m)
     during the next chunk, plus the integral correction :func:`servo_integrate` keeps."""
-    walls = state.scene.walls
-    walls.servo[wall] = 1
-    walls.servo_force[wall] = target + state.marks.get(f"servo_bias_{wall}", 0.0)
-    walls.servo_gain[wall] = servo_gain(state.result, wall, state.scene.material.kn, dt, alpha)
-    walls.servo_vmax[wall] = vmax
+    drive_servo(state.scene, state.result, wall,
+                target + state.marks.get(f"servo_bias_{wall}", 0.0), dt=dt, alpha=alpha,
+                vmax=vmax)
     state.marks[f"servo_target_{wall}"] = target
 
 

@@ -53,7 +53,7 @@ from gcrflow.engine import run
 from gcrflow.engine.state import Material, Scene, Walls
 from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.progress import Progress
-from gcrflow.lab.loading import servo_gain
+from gcrflow.lab.loading import drive_servo, specimen_box
 
 __all__ = ["PrepareError", "PrepareLoop", "prepare", "requested_diameters", "wall_stresses"]
 
@@ -191,22 +191,19 @@ def _axis_stresses(sw: np.ndarray) -> tuple[float, float]:
     return 0.5 * float(sw[1] + sw[3]), 0.5 * float(sw[0] + sw[2])
 
 
-def _box_size(walls: Walls) -> tuple[float, float]:
+def _box_size(scene: Scene) -> tuple[float, float]:
     """(width, height) enclosed by the box walls, which the settling servo moves."""
-    return float(walls.p0[1, 0] - walls.p0[3, 0]), float(walls.p0[2, 1] - walls.p0[0, 1])
+    left, right, bottom, top = specimen_box(scene)
+    return right - left, top - bottom
 
 
 def _servo_settle(scene: Scene, result, stress: float, *, dt: float, alpha: float,
                   vmax: float) -> None:
     """Drive the right and top walls by the engine's servo to ``stress`` (Pa) during the
     next chunk, with PFC's gain from each wall's current contacts."""
-    walls = scene.walls
-    length = np.hypot(*(walls.p1 - walls.p0).T)
+    length = np.hypot(*(scene.walls.p1 - scene.walls.p0).T)
     for w in SETTLE_SERVO_WALLS:
-        walls.servo[w] = 1
-        walls.servo_force[w] = stress * length[w]
-        walls.servo_gain[w] = servo_gain(result, w, scene.material.kn, dt, alpha)
-        walls.servo_vmax[w] = vmax
+        drive_servo(scene, result, w, stress * length[w], dt=dt, alpha=alpha, vmax=vmax)
 
 
 def _state_attrs(result, width: float, height: float) -> dict:
@@ -222,6 +219,7 @@ def _state_attrs(result, width: float, height: float) -> dict:
     pp = cj >= 0
     fabric = fabric_anisotropy_tensor(np.asarray(c.nx)[pp], np.asarray(c.ny)[pp])
     sw = wall_stresses(result)
+    sx, sy = _axis_stresses(sw)
     return {
         "porosity": float(1.0 - math.pi * np.sum(scene.radius**2) / (width * height)),
         "coordination_number": float(coordination_number(ci, cj, scene.clump)),
@@ -230,8 +228,8 @@ def _state_attrs(result, width: float, height: float) -> dict:
         "fabric_a": float(fabric.a),
         "fabric_theta": float(fabric.theta),
         "wall_stress": float(sw.mean()),
-        "wall_stress_x": float(0.5 * (sw[1] + sw[3])),
-        "wall_stress_y": float(0.5 * (sw[0] + sw[2])),
+        "wall_stress_x": sx,
+        "wall_stress_y": sy,
     }
 
 
@@ -333,7 +331,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         sw = wall_stresses(result)
         stress = float(sw.mean())
         if st.phase == "settle":
-            width, height = _box_size(scene.walls)
+            width, height = _box_size(scene)
             area = width * height
         porosity = 1.0 - math.pi * float(np.sum(scene.radius**2)) / area
         # a gas's collisions right after a big growth step read as stress too: not a jam
@@ -419,7 +417,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
     scene.walls.servo_gain[:] = 0.0
     scene.walls.servo_vmax[:] = 0.0
     scene.walls.vel[:] = 0.0
-    width, height = _box_size(scene.walls)
+    width, height = _box_size(scene)
     if scene.box != (0.0, width, 0.0, height):  # the settling margin off: the contacts and
         scene.box = (0.0, width, 0.0, height)  # the Love-Weber stress over the box, no step
         result = run(scene, 0, dt=float(result.dt))
