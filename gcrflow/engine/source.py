@@ -81,15 +81,12 @@ def serialise_cache_writes() -> None:
 
     @functools.wraps(unlocked_save)
     def locked_save(self, key, data):
-        try:
-            lock = exclusive_file_lock(self._index_path + ".lock")
-            lock.__enter__()
-        except OSError:  # a cache directory we cannot lock in: Numba's own behaviour
+        with contextlib.ExitStack() as stack:
+            try:
+                stack.enter_context(exclusive_file_lock(self._index_path + ".lock"))
+            except OSError:  # a cache directory we cannot lock in: Numba's own behaviour
+                pass
             return unlocked_save(self, key, data)
-        try:
-            return unlocked_save(self, key, data)
-        finally:
-            lock.__exit__(None, None, None)
 
     locked_save._gcrflow_locked = True
     cache_file.save = locked_save
