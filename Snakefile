@@ -6,8 +6,10 @@
 #   snakemake --profile profiles/slurm --config 'study={name: paper}'   # on a SLURM cluster
 #
 # params/config.yaml is validated against params/schema/config.schema.json (defaults filled
-# in); the resolved config is written to results/<study>/config.yaml and every stage reads it,
-# so `--config` and `--configfile` reach the stages as they reach the workflow.
+# in); the resolved config is written to results/<study>/config.yaml (merge, report) and each
+# stage reads its own copy results/<study>/config/<stage>.yaml, rewritten only when the
+# sections that stage reads change, so `--config` and `--configfile` reach the stages as they
+# reach the workflow and a key a stage does not read reruns nothing (docs/workflow.md).
 
 import os
 

@@ -29,7 +29,7 @@ if CALIBRATE_RUN is not None:
 
     rule calibrate:
         input:
-            config=STUDY_CONFIG,
+            config=stage_config_file("calibrate"),
             lab=os.path.join(workflow.basedir, "params", "lab.csv"),
             biaxial=f"{RUNS_DIR}/{CALIBRATE_RUN}/"
             f"{sample_role('biaxial', clumped(ROWS[CALIBRATE_RUN]))}.nc",

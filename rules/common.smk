@@ -1,4 +1,6 @@
 # The study's table, runs and file names; shared by every rule (gcrflow.io.study).
+import hashlib
+import json
 import os
 import shlex
 
@@ -49,6 +51,32 @@ wildcard_constraints:
     geometry="biaxial|cbr",
     confining="[0-9.e+]+",
     state="[A-Za-z0-9.]+",
+
+
+#: the config sections each stage's command reads (its input files' attributes aside). Each
+#: stage reads its own copy of the study config, results/<study>/config/<stage>.yaml, which
+#: the stage_config job rewrites only when those sections change: a change to another section
+#: (a new calibrate.* key, study.report_run) reruns no finished stage, one to a stage's own
+#: sections reruns that stage and what follows it (docs/workflow.md)
+STAGE_SECTIONS = {
+    "prepare": ("seed", "sample", "prep", "contact"),
+    "clumps": ("seed", "contact", "clumps"),
+    "biaxial": ("seed", "contact", "biaxial"),
+    "cbr": ("seed", "contact", "cbr"),
+    "calibrate": ("seed", "contact", "biaxial", "cbr", "calibrate"),
+}
+
+
+def stage_settings(stage):
+    """The digest of the config sections ``stage`` reads (STAGE_SECTIONS)."""
+    sections = {name: config.get(name) for name in STAGE_SECTIONS[stage]}
+    text = json.dumps(sections, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def stage_config_file(stage):
+    """The study config file the stage ``stage`` reads."""
+    return f"results/{STUDY}/config/{stage}.yaml"
 
 
 def run_sets(geometry=None):

@@ -5,7 +5,7 @@
 
 rule biaxial:
     input:
-        config=STUDY_CONFIG,
+        config=stage_config_file("biaxial"),
         sample=test_sample("biaxial"),
     output:
         main=f"{RUN_DIR}/biaxial_{{confining}}.nc",
@@ -33,7 +33,7 @@ rule biaxial:
 
 rule cbr:
     input:
-        config=STUDY_CONFIG,
+        config=stage_config_file("cbr"),
         sample=test_sample("cbr"),
     output:
         main=f"{RUN_DIR}/cbr.nc",

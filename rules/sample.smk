@@ -23,9 +23,30 @@ rule study_config:
         write_text(output[0], yaml.safe_dump(params.config, sort_keys=True))
 
 
+rule stage_config:
+    output:
+        stage_config_file("{stage}"),
+    params:
+        settings=lambda wildcards: stage_settings(wildcards.stage),
+    log:
+        f"results/{STUDY}/logs/stage_config_{{stage}}.log",
+    wildcard_constraints:
+        stage="|".join(STAGE_SECTIONS),
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
+    run:
+        import yaml
+
+        from gcrflow.io.atomic import write_text
+
+        write_text(output[0], yaml.safe_dump(config, sort_keys=True))
+
+
 rule prepare:
     input:
-        config=STUDY_CONFIG,
+        config=stage_config_file("prepare"),
     output:
         f"{RUN_DIR}/prepare_{{geometry}}.nc",
     log:
@@ -49,7 +70,7 @@ rule prepare:
 
 rule clumps:
     input:
-        config=STUDY_CONFIG,
+        config=stage_config_file("clumps"),
         sample=f"{RUN_DIR}/prepare_{{geometry}}.nc",
     output:
         f"{RUN_DIR}/clumps_{{geometry}}.nc",

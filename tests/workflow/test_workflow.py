@@ -56,7 +56,8 @@ def expected_job_counts(study: str) -> dict[str, int]:
     the config the Snakefile reads (``params/config.yaml``, then the study's settings
     ``params/study_<study>.yaml`` if any): per run 2 prepare, 2 clumps (if clumped), one
     biaxial per confinement, one cbr, one analyze per saved state analysed; then
-    study_config, calibrate (if the study has a calibration run), merge, report, crate."""
+    study_config, one stage_config per stage the study runs, calibrate (if the study has a
+    calibration run), merge, report, crate."""
     import yaml
 
     from gcrflow.config import load_config
@@ -70,7 +71,9 @@ def expected_job_counts(study: str) -> dict[str, int]:
     rows = load_study(ROOT / "params" / f"study_{study}.tsv").to_dict("records")
     runs, with_clumps = len(rows), sum(clumped(row) for row in rows)
     n_conf = len(config["confining"])
-    counts = {"study_config": 1, "prepare": 2 * runs, "clumps": 2 * with_clumps,
+    stage_configs = 3 + int(with_clumps > 0) + int(_calibrated(config, rows))
+    counts = {"study_config": 1, "stage_config": stage_configs, "prepare": 2 * runs,
+              "clumps": 2 * with_clumps,
               "biaxial": n_conf * runs, "cbr": runs,
               "analyze": (n_conf * len(config["biaxial_states"]) + len(config["cbr_states"]))
               * runs, "calibrate": int(_calibrated(config, rows)), "merge": 1, "report": 1,
@@ -277,8 +280,29 @@ def check_study(workdir: Path, study: str, confining: list[float], heads: set[st
 def test_small_study_end_to_end(tmp_path):
     """The CI's run of the workflow end to end (about 2.5 min on 2 busy cores): every rule's
     command on two runs, the dataset, its provenance, the report in Chromium, the crate."""
-    _, heads, started = run_study(tmp_path, "ci", CI_TABLE)
+    overlay, heads, started = run_study(tmp_path, "ci", CI_TABLE)
     check_study(tmp_path, "ci", [1e5, 2e5], heads, started)
+    check_stage_reruns(tmp_path, overlay)
+
+
+def check_stage_reruns(workdir: Path, overlay: Path) -> None:
+    """On a finished study: a key no stage reads reruns no stage (only the config file and
+    what reads it whole: merge, report, crate); a ``cbr.*`` key reruns the CBR tests and
+    their analyses, no sample and no biaxial test (docs/workflow.md)."""
+    def dry_run(name: str, text: str) -> dict[str, int]:
+        extra = workdir / f"{name}.yaml"
+        extra.write_text(overlay.read_text() + text)
+        proc = _snakemake(workdir, "-n", "--cores", "2", "--configfile", str(extra))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return _job_counts(proc.stdout)
+
+    counts = dry_run("other", "checkpoint:\n  interval_s: 123.0\n")
+    assert not {"prepare", "clumps", "biaxial", "cbr", "analyze"} & set(counts), counts
+    assert counts["study_config"] == 1 and counts["merge"] == 1, counts
+    counts = dry_run("cbr_key", "  reading_window: 0.0015\n")  # continues the cbr section
+    assert counts.get("stage_config") == 1, counts
+    assert counts.get("cbr") == 2 and counts.get("analyze") == 2, counts
+    assert not {"prepare", "clumps", "biaxial"} & set(counts), counts
 
 
 @pytest.mark.slow
