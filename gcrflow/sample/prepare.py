@@ -29,8 +29,12 @@
    is isotropic: method.md asks |sxx - syy| / mean below 5 %) with the mean unbalanced force
    below ``prep.unbalanced_tolerance``. A radius controller alone holds only the mean stress,
    and a packing still creeping at low friction keeps it oscillating; the servo walls follow
-   the creep (they move by micro-strains: the sample's ``width`` and ``height`` are the final
-   wall positions).
+   the creep (the sample's ``width`` and ``height`` are the final wall positions). A large
+   packing (thousands of disks at kn / (p d) ~ 1e8) creeps under the servo walls without end:
+   it compacts, the walls follow, the stress far from them lags (6,831 disks: 880 / 900 Pa on
+   the servo walls, 130 / 230 Pa on the fixed ones, porosity 0.22 -> 0.206 in 2,000 chunks).
+   So the settling also ends after ``prep.settle_max_chunks`` chunks or once the porosity is
+   ``prep.settle_porosity_slack`` below the target; ``settle_converged`` says which.
 5. The test contact law (``contact.*``) is set on the sample.
 
 Output: the scene dataset (``scene_to_dataset`` with the last run's contacts) plus the
@@ -253,6 +257,7 @@ class PrepareLoop:
     # off) and the step it gives then exceeds the critical step of contacts made during it
     dt_critical_min: float = 0.0
     porosity: float = math.nan  # of the last cycle
+    settled: bool = False  # the settling phase ended in equilibrium at the stress
     stress: float = math.nan  # of the last cycle, Pa
 
 
@@ -276,6 +281,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
     target_porosity = float(p["target_porosity"])
     tol = float(p["stress_tolerance"])
     servo_alpha = float(p["servo_alpha"])
+    settle_max, settle_slack = int(p["settle_max_chunks"]), float(p["settle_porosity_slack"])
     kn = float(c["kn"])
     cap, gain = float(p["growth_rate"]), float(p["gain"])
     gas_cap = max(cap, float(p["gas_growth_rate"]))
@@ -353,10 +359,16 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         if st.phase == "settle":
             # done only in quasi-static equilibrium with both axes at the stress: a stress read
             # in a transient (a packing still rearranging) is lost on relaxation
-            done = (unbalanced <= unbalanced_tol
-                    and all(abs(s_axis - target_stress) <= tol * target_stress
-                            for s_axis in _axis_stresses(sw)))
+            st.settled = (unbalanced <= unbalanced_tol
+                          and all(abs(s_axis - target_stress) <= tol * target_stress
+                                  for s_axis in _axis_stresses(sw)))
+            # ... or given up: a large packing at this stress creeps under the servo walls
+            # (it compacts, the stress lagging in the bulk), so the settling is bounded in
+            # chunks and in porosity, which the size sweeps need equal across sizes
+            done = (st.settled or st.relax >= settle_max
+                    or porosity < target_porosity - settle_slack)
             if not done:
+                st.relax += 1  # one more chunk with the servo walls
                 dt = float(result.dt)
                 _servo_settle(scene, result, target_stress, dt=dt, alpha=servo_alpha,
                               vmax=cap * min(width, height) / (chunk * dt))
@@ -410,6 +422,12 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                            f"{st.stress:.4g} Pa (target {target_stress:g})")
 
     progress.close()
+    if st.phase == "settle" and not st.settled:
+        log.warning("prepare: settling stopped after %d chunks at porosity %.4f (target %.4g, "
+                    "prep.settle_porosity_slack %g, prep.settle_max_chunks %d) without "
+                    "equilibrium at the stress: wall stresses %s Pa", st.relax, st.porosity,
+                    target_porosity, settle_slack, settle_max,
+                    ", ".join(f"{v:.4g}" for v in wall_stresses(result)))
     final_friction = st.friction
     # the sample's box is what its walls enclose, the walls plain again
     scene.walls.servo[:] = 0
@@ -435,6 +453,8 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         "final_friction": float(final_friction),
         "radius_scale": float(st.scale),
         "prep_cycles": np.int64(len(series["porosity"])),
+        "settle_chunks": np.int64(st.relax if st.phase == "settle" else 0),
+        "settle_converged": np.int64(st.settled),
         "geometry": str(s["geometry"]),
         "width": width,
         "height": height,

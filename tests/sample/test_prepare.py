@@ -6,6 +6,8 @@ file contract are checked on the same output), about 15 s on one core.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -54,6 +56,7 @@ def test_reaches_stress_and_porosity(sample):
     mean = 0.5 * (sample.attrs["stress_xx"] + sample.attrs["stress_yy"])
     assert abs(mean - sample.attrs["wall_stress"]) <= 0.05 * target
     assert 0.21 - POROSITY_OVERSHOOT <= sample.attrs["porosity"] <= 0.21
+    assert sample.attrs["settle_converged"] == 1 and sample.attrs["settle_chunks"] >= 1
     area = (sample.attrs["xmax"] - sample.attrs["xmin"]) * (sample.attrs["ymax"]
                                                               - sample.attrs["ymin"])
     porosity = 1 - np.pi * np.sum(sample["radius"].values ** 2) / area
@@ -86,6 +89,18 @@ def test_sample_is_isotropic(sample):
     assert abs(sxx - syy) / (0.5 * (sxx + syy)) < 0.25
     assert sample.attrs["mechanical_coordination_number"] >= 3.0
     assert sample.attrs["rattlers"] < 0.2 * sample.sizes["particle"]
+
+
+def test_settling_is_bounded_and_says_so(caplog, monkeypatch):
+    """A settling phase cut at prep.settle_max_chunks is recorded (settle_converged 0, the
+    chunks run) and warned about, the sample still written at the target porosity."""
+    config = load_config(overrides=[*SMALL, "prep.settle_max_chunks=1"])
+    monkeypatch.setattr(logging.getLogger("gcrflow"), "propagate", True)
+    with caplog.at_level(logging.WARNING, logger="gcrflow"):
+        ds = prepare(config)
+    assert ds.attrs["settle_converged"] == 0 and ds.attrs["settle_chunks"] == 1
+    assert 0.21 - POROSITY_OVERSHOOT <= ds.attrs["porosity"] <= 0.21
+    assert "settling stopped after 1 chunks" in caplog.text
 
 
 def test_unreachable_porosity_is_a_clear_error():

@@ -125,6 +125,7 @@ def test_prepared_sample_is_isotropic_over_seeds(seed):
                                     f"seed={seed}"])
     ds = prepare(config)
     a = ds.attrs
+    assert a["settle_converged"] == 1, (a["settle_chunks"], a["porosity"])
     assert a["fabric_a"] < 0.05
     sx, sy = a["wall_stress_x"], a["wall_stress_y"]
     assert abs(sx - sy) / (0.5 * (sx + sy)) < 0.05
