@@ -61,6 +61,8 @@ SAMPLE_ATTRS = {
     "mechanical_coordination_number": ("1", "mechanical coordination number of the sample"),
     "fabric_a": ("1", "contact-normal anisotropy a of the prepared sample"),
     "final_friction": ("1", "friction reached by the friction decrease"),
+    "settle_converged": ("1", "1: the sample's settling ended in equilibrium at prep.stress; "
+                              "0: bounded (prep.settle_max_chunks, prep.settle_porosity_slack)"),
 }
 #: per-run attributes of the clumped biaxial sample (``gcrflow clumps``)
 CLUMP_ATTRS = {
