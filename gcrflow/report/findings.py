@@ -112,7 +112,9 @@ def _fmt(v: float, f: str = "{:.3g}") -> str:
 
 def _per_run(study: xr.Dataset, name: str, state: int = 0) -> np.ndarray:
     """``name`` as one value per run: the first analysed state (``state``), the mean over the
-    confinements (NaN where none finished); NaN for failed runs."""
+    confinements (NaN where none finished). NaN where the file it comes from failed (the
+    merge leaves a failure record's values NaN), not for the whole run: a run whose CBR
+    failed keeps its biaxial values."""
     var = study[name]
     for dim in ("biaxial_state", "cbr_state"):
         if dim in var.dims:
@@ -125,7 +127,7 @@ def _per_run(study: xr.Dataset, name: str, state: int = 0) -> np.ndarray:
                                / np.maximum(ok.sum(axis=1), 1), np.nan)
     else:
         per_run = var.values.astype(float)
-    return np.where(study["status"].values == 0, per_run, np.nan)
+    return per_run
 
 
 def _stats(values: np.ndarray) -> tuple[float, float, int]:
@@ -197,7 +199,9 @@ def _stable_size(sizes: np.ndarray, means: np.ndarray, sds: np.ndarray,
 def size_finding(study: xr.Dataset, *, state: int = 0) -> Finding:
     """Finding 1, friction and anisotropy against the base size (module notes)."""
     title = "Friction and anisotropy against the base size (dense base-disk assembly)"
-    ok = (study["status"].values == 0) & (study["bs_ratio"].values == 0)
+    # the runs whose biaxial tests finished (a failed CBR test does not remove them)
+    ok = (study["bs_ratio"].values == 0) & np.isfinite(
+        _per_run(study, "peak_friction_angle", state))
     notes: list[str] = []
     ok = _restrict(study, ok, ("friction",), notes, "size sweep (bs_ratio 0 runs)")
     sizes = np.unique(study["base_diameter"].values[ok])

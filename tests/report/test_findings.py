@@ -133,6 +133,21 @@ def test_size_one_replicate_is_not_determined_with_reason():
     assert "no seed spread" in f.reason
 
 
+def test_size_keeps_a_run_whose_cbr_failed_not_one_whose_biaxial_failed():
+    """A run's status is its first failed stage: a failed CBR test leaves its biaxial values,
+    which the size finding uses; a failed biaxial test leaves NaN, which it cannot."""
+    runs = size_sweep(replicates=2)
+    runs[0] = {**runs[0], "status": 1, "cbr": np.nan}  # d = 0.8 mm: the CBR failed
+    f = size_finding(study(runs))
+    row = next(r for r in f.data["long"] if r["quantity"].startswith("peak")
+               and r["d_mm"] == 0.8)
+    assert row["replicates"] == 2, f.reason
+    runs[0] = {**runs[0], **{k: np.nan for k in ("phi", "phi_r", "fabric_a", "force_a_n",
+                                                 "force_a_t")}}
+    f = size_finding(study(runs))
+    assert f.verdict == NOT_DETERMINED and "0.8 mm has 1 finished replicate" in f.reason
+
+
 def test_size_one_size_is_not_determined():
     f = size_finding(study([r for r in size_sweep() if r["d"] == 3e-3]))
     assert f.verdict == NOT_DETERMINED
