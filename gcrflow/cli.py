@@ -714,16 +714,18 @@ def cmd_merge(args, argv) -> int:
     from gcrflow.config import load_config
     from gcrflow.io.merge import merge_study
     from gcrflow.io.stage import write_stage_output
-    from gcrflow.io.study import load_study
+    from gcrflow.io.study import load_study, study_notes
 
     try:
         config = load_config(args.config, args.overrides)
         table = load_study(args.table)
+        notes = study_notes(args.table)
         study = config["study"]
         ds = merge_study(table, args.runs, study=study["name"], study_seed=int(config["seed"]),
                          confining=study["confining"], biaxial_states=study["biaxial_states"],
                          cbr_states=study["cbr_states"], command=_command_line(argv),
-                         sources=[args.table, *([args.config] if args.config else [])])
+                         sources=[args.table, *([args.config] if args.config else [])],
+                         notes=notes)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     try:

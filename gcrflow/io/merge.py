@@ -160,7 +160,7 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
                 study_seed: int, confining: Sequence[float],
                 biaxial_states: Sequence[str] = ("peak",),
                 cbr_states: Sequence[str] = (), command: str | None = None,
-                sources: Sequence[str | os.PathLike] = ()) -> xr.Dataset:
+                sources: Sequence[str | os.PathLike] = (), notes: str = "") -> xr.Dataset:
     """Merge the runs of ``table`` (:func:`gcrflow.io.study.load_study`) found in
     ``runs_dir/<run_id>/`` into the study dataset (module notes). ``sources`` (the study table,
     the config) go into the provenance besides every file read."""
@@ -357,5 +357,6 @@ def merge_study(table: pd.DataFrame, runs_dir: str | os.PathLike, *, study: str,
         summary=f"{n} runs of the study {study} ({int(status.sum())} failed) x {nc} "
                 "confinements: sample, clumps, biaxial and CBR results, meso-analysis of the "
                 "saved states and per-file provenance."))
-    out.attrs.update({"study": study, "runs": n, "failed_runs": int(status.sum())})
+    out.attrs.update({"study": study, "runs": n, "failed_runs": int(status.sum()),
+                      "study_notes": str(notes)})
     return out

@@ -52,6 +52,18 @@ class StudyError(ValueError):
     """A bad study table: the message names the file, the row or column and the value."""
 
 
+def study_notes(path: str | os.PathLike) -> str:
+    """The ``#`` comment lines that open the study table at ``path``, without the ``#``: what
+    the study is and what it cuts, which the merge keeps and the report shows."""
+    lines = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            if not line.startswith("#"):
+                break
+            lines.append(line[1:].strip())
+    return "\n".join(lines).strip()
+
+
 def load_study(path: str | os.PathLike) -> pd.DataFrame:
     """The study table at ``path`` (tab-separated, ``#`` comments), checked: the swept columns
     present, numbers finite and positive (``replicate`` an integer >= 0), extra columns dotted

@@ -40,6 +40,7 @@ def test_merge_dimensions_values_status_provenance(study_dir, tiny):
     for name in ("base_diameter", "bs_ratio", "friction", "replicate", "seed", "confining"):
         assert name in ds.coords and "units" in ds[name].attrs
     assert ds.base_diameter.values.tolist() == [0.003, 0.003, 0.006, 0.006]
+    assert ds.attrs["study_notes"] == "test study"  # the table's opening comment lines
     # the seed of each run is derived from the study seed and the run's parameters
     table = load_study(study_dir / "study.tsv")
     seeds = [run_seed(11, row) for row in table.to_dict("records")]
@@ -136,6 +137,7 @@ def test_report_renders_every_section(study_dir, tiny, tmp_path):
                    "--lab", str(lab), "--figures", str(figs), "--out", str(out)])
     assert rc == 0
     html = out.read_text()
+    assert "About this study" in html and "test study</pre>" in html  # the table's comments
     for text in ("Runs", "against base particle diameter", "Mohr-Coulomb", "CBR tests",
                  "Test source A", "Test source B", "Run times per stage", "failed: biaxial"):
         assert text in html, text
