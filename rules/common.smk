@@ -1,12 +1,10 @@
 # The study's table, runs and file names; shared by every rule (gcrflow.io.study).
-import hashlib
-import json
 import os
 import shlex
 
 from snakemake.utils import Paramspace
 
-from gcrflow.io.provenance import engine_hash
+from gcrflow.io.provenance import config_hash, engine_hash
 from gcrflow.io.study import (
     SWEPT,
     clumped,
@@ -69,9 +67,16 @@ STAGE_SECTIONS = {
 
 def stage_settings(stage):
     """The digest of the config sections ``stage`` reads (STAGE_SECTIONS)."""
-    sections = {name: config.get(name) for name in STAGE_SECTIONS[stage]}
-    text = json.dumps(sections, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return config_hash({name: config.get(name) for name in STAGE_SECTIONS[stage]})
+
+
+def write_config(path, resolved):
+    """Write the resolved config ``resolved`` to ``path`` as YAML, atomically."""
+    import yaml
+
+    from gcrflow.io.atomic import write_text
+
+    write_text(path, yaml.safe_dump(resolved, sort_keys=True))
 
 
 def stage_config_file(stage):

@@ -16,11 +16,7 @@ rule study_config:
         mem_mb=500,
         runtime=5,
     run:
-        import yaml
-
-        from gcrflow.io.atomic import write_text
-
-        write_text(output[0], yaml.safe_dump(params.config, sort_keys=True))
+        write_config(output[0], params.config)
 
 
 rule stage_config:
@@ -37,11 +33,7 @@ rule stage_config:
         mem_mb=500,
         runtime=5,
     run:
-        import yaml
-
-        from gcrflow.io.atomic import write_text
-
-        write_text(output[0], yaml.safe_dump(config, sort_keys=True))
+        write_config(output[0], config)
 
 
 rule prepare:

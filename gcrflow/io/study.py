@@ -60,7 +60,7 @@ def study_notes(path: str | os.PathLike) -> str:
         for line in f:
             if not line.startswith("#"):
                 break
-            lines.append(line[1:].strip())
+            lines.append(line[1:].removeprefix(" ").rstrip())  # indentation kept
     return "\n".join(lines).strip()
 
 

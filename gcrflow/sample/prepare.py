@@ -246,7 +246,7 @@ class PrepareLoop:
     steps: int = 0  # engine steps done
     phase: str = "grow"  # "grow" (radius expansion), "friction" (friction decrease) or
     # "settle" (radii fixed, servo walls)
-    relax: int = 0  # chunks run in the current friction step
+    relax: int = 0  # chunks run in the current friction step, or in the settling phase
     lowest: float = 1.0  # lowest porosity reached
     jammed: bool = False  # the stress has reached the target once: growth by the controller
     boost: float = 0.0  # growth step while the stress stays below the target (doubles per cycle)
