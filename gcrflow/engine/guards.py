@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit, prange
 
 from .neighbors import minimum_image, segment_closest
+from .walls import wall_touch
 
 OK = 0
 NOT_FINITE = 1
@@ -151,12 +152,11 @@ def elastic_energy(pos, radius, row_start, pair_j, shear, rolling, pair_bond, bo
                 r_eff = radius[i] * radius[j] / (radius[i] + radius[j])
                 e += 0.5 * rolling[k] ** 2 / (kr_factor * ks * r_eff * r_eff)
         for k in range(wrow_start[i], wrow_start[i + 1]):
-            w = wall_of[k]
-            qx, qy = segment_closest(pos[i, 0], pos[i, 1], wall_p0[w, 0], wall_p0[w, 1],
-                                     wall_p1[w, 0], wall_p1[w, 1])
-            ov = radius[i] - np.sqrt((pos[i, 0] - qx) ** 2 + (pos[i, 1] - qy) ** 2)
-            if ov <= 0.0:
+            qx, qy, touches = wall_touch(i, k, pos, radius[i], wall_of, wall_p0, wall_p1,
+                                         wrow_start)
+            if not touches:
                 continue
+            ov = radius[i] - np.sqrt((pos[i, 0] - qx) ** 2 + (pos[i, 1] - qy) ** 2)
             e += 0.5 * kn * ov * ov
             if wshear is not None:
                 e += 0.5 * ks * (wshear[k, 0] ** 2 + wshear[k, 1] ** 2)

@@ -212,8 +212,29 @@ def segment_closest(px, py, x0, y0, x1, y1):
 
 
 @njit(cache=True, error_model="numpy")
+def wall_touch_point(px, py, x0, y0, x1, y1, reach):
+    """Closest point of a one-sided segment to (px, py) and whether it can push there.
+
+    The face pushes only a centre on its normal side, rot90(p1 - p0), or at most ``reach``
+    behind it (a neighbour candidate that may cross back within the skin); an end point is
+    a corner of the wall's body and pushes from every side, so a disk beside the end of a
+    segment, even behind its line, is held off instead of tunnelling across the line."""
+    ex = x1 - x0
+    ey = y1 - y0
+    t = ((px - x0) * ex + (py - y0) * ey) / (ex * ex + ey * ey)
+    if t <= 0.0:
+        return x0, y0, True
+    if t >= 1.0:
+        return x1, y1, True
+    # signed distance along the normal, scaled by the length
+    side = (px - x0) * (-ey) + (py - y0) * ex
+    return x0 + t * ex, y0 + t * ey, side > -reach * np.sqrt(ex * ex + ey * ey)
+
+
+@njit(cache=True, error_model="numpy")
 def _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, out, base):
-    """Walls within r + skin of particle ``i`` on their normal side; returns the count.
+    """Walls within r + skin of particle ``i`` that can push it (``wall_touch_point``),
+    faces within the skin behind included; returns the count.
 
     Writes them to ``out[base:]`` unless ``out`` is empty (a counting pass)."""
     write = out.shape[0] > 0
@@ -223,11 +244,15 @@ def _scan_walls(i, pos, radius, wall_p0, wall_p1, skin, out, base):
         y0 = wall_p0[w, 1]
         x1 = wall_p1[w, 0]
         y1 = wall_p1[w, 1]
-        # signed distance along the wall normal rot90(p1 - p0), scaled by the length
-        side = (pos[i, 0] - x0) * (y0 - y1) + (pos[i, 1] - y0) * (x1 - x0)
-        if side < -skin * np.hypot(x1 - x0, y1 - y0):
-            continue
-        qx, qy = segment_closest(pos[i, 0], pos[i, 1], x0, y0, x1, y1)
+        qx, qy, faces = wall_touch_point(pos[i, 0], pos[i, 1], x0, y0, x1, y1, skin)
+        if not faces:
+            # behind the face: a candidate only if it may slip past an end within the skin
+            if (pos[i, 0] - x0) ** 2 + (pos[i, 1] - y0) ** 2 < (pos[i, 0] - x1) ** 2 + (
+                pos[i, 1] - y1
+            ) ** 2:
+                qx, qy = x0, y0
+            else:
+                qx, qy = x1, y1
         dx = pos[i, 0] - qx
         dy = pos[i, 1] - qy
         cut = radius[i] + skin

@@ -2,8 +2,9 @@
 
 A wall is an infinite-mass segment moving at its own velocity; the contact law is the
 particle-particle one with the wall's radius 0 and its mass infinite (as LAMMPS
-``fix wall/gran``). A servo wall moves along its normal at ``G (F_target - F_measured)``,
-capped at ``vmax`` (PFC's servo; method.md stage 3).
+``fix wall/gran``). A segment is one-sided: its face pushes only from the front, its end
+points (corners of the wall's body) from every side. A servo wall moves along its normal at
+``G (F_target - F_measured)``, capped at ``vmax`` (PFC's servo; method.md stage 3).
 """
 
 from __future__ import annotations
@@ -17,7 +18,32 @@ from .contact_law import (
     relative_tangential_velocity,
     rolling_moment,
 )
-from .neighbors import segment_closest
+from .neighbors import wall_touch_point
+
+
+@njit(cache=True, error_model="numpy")
+def wall_touch(i, k, pos, radi, wall_of, wall_p0, wall_p1, wrow_start):
+    """Contact point of particle ``i`` with its wall candidate ``k`` and whether it acts.
+
+    It acts where the wall can push (``wall_touch_point``: the face from the front, an end
+    point from any side) within the radius, unless an earlier candidate of ``i`` touches at
+    the same point: walls that share a vertex (a piston's face and side, a plate ending at
+    the piston's corner) push a disk at that corner once, not once per wall."""
+    px = pos[i, 0]
+    py = pos[i, 1]
+    w = wall_of[k]
+    qx, qy, faces = wall_touch_point(px, py, wall_p0[w, 0], wall_p0[w, 1], wall_p1[w, 0],
+                                     wall_p1[w, 1], 0.0)
+    if not faces or (px - qx) ** 2 + (py - qy) ** 2 >= radi * radi:
+        return qx, qy, False
+    same = (1e-9 * radi) ** 2
+    for k2 in range(wrow_start[i], k):
+        w2 = wall_of[k2]
+        q2x, q2y, faces2 = wall_touch_point(px, py, wall_p0[w2, 0], wall_p0[w2, 1],
+                                            wall_p1[w2, 0], wall_p1[w2, 1], 0.0)
+        if faces2 and (q2x - qx) ** 2 + (q2y - qy) ** 2 <= same:
+            return qx, qy, False
+    return qx, qy, True
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -35,17 +61,11 @@ def wall_forces(
     for i in prange(n):
         radi = radius[i]
         for k in range(wrow_start[i], wrow_start[i + 1]):
-            w = wall_of[k]
-            x0 = wall_p0[w, 0]
-            y0 = wall_p0[w, 1]
-            x1 = wall_p1[w, 0]
-            y1 = wall_p1[w, 1]
-            qx, qy = segment_closest(pos[i, 0], pos[i, 1], x0, y0, x1, y1)
+            qx, qy, touches = wall_touch(i, k, pos, radi, wall_of, wall_p0, wall_p1, wrow_start)
             dx = pos[i, 0] - qx
             dy = pos[i, 1] - qy
             rsq = dx * dx + dy * dy
-            side = (pos[i, 0] - x0) * (y0 - y1) + (pos[i, 1] - y0) * (x1 - x0)
-            if rsq >= radi * radi or side <= 0.0:
+            if not touches:
                 wp_fn[k] = 0.0
                 wp_f[k, 0] = 0.0
                 wp_f[k, 1] = 0.0
@@ -62,6 +82,7 @@ def wall_forces(
             rsqinv = rinv * rinv
             if radi - r > max_overlap * radi:
                 too_deep += 1
+            w = wall_of[k]
             vrx = vel[i, 0] - wall_vel[w, 0]
             vry = vel[i, 1] - wall_vel[w, 1]
             meff = 1.0 / inv_mass[i]
