@@ -92,15 +92,33 @@ def serialise_cache_writes() -> None:
     cache_file.save = locked_save
 
 
+def launch_parallel_backend() -> None:
+    """Start Numba's threading layer now, before any kernel runs.
+
+    A ``parallel=True`` kernel loaded from the cache starts the threading layer itself, but
+    one that runs inside a cached kernel that is not parallel (``loop.rebuild`` calling
+    ``build_wall_pairs``) does not: Numba keeps that start-up only on the outer function's
+    own compilation (numba issue 8578), so a process whose first parallel region runs there
+    crashes with a segmentation fault. Found on a CBR run restarted from a sample with a
+    warm cache; starting the layer up front is what Numba's own reload hook does.
+    """
+    try:
+        from numba.np.ufunc.parallel import _launch_threads
+    except ImportError:  # a Numba without it: its own start-up on first use
+        return
+    _launch_threads()
+
+
 def configure_numba_cache() -> None:
-    """Point Numba's cache at :func:`cache_directory`, unless ``NUMBA_CACHE_DIR`` is set, and
-    serialise cache writes across processes.
+    """Point Numba's cache at :func:`cache_directory`, unless ``NUMBA_CACHE_DIR`` is set,
+    serialise cache writes across processes and start the threading layer.
 
     Must run before the engine's kernels are decorated (``gcrflow.engine`` does it first).
     """
     import numba
 
     serialise_cache_writes()
+    launch_parallel_backend()
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
     directory = cache_directory()

@@ -98,3 +98,14 @@ def test_serialise_cache_writes_is_idempotent():
     serialise_cache_writes()
     assert caching.IndexDataCacheFile.save is first
     assert getattr(first, "_gcrflow_locked", False)
+
+
+def test_importing_the_engine_starts_the_threading_layer():
+    """gcrflow.engine starts Numba's threading layer at import (source.launch_parallel_backend):
+    a parallel kernel first run inside a cached non-parallel one would otherwise find it not
+    started and crash (docs/engine.md, "Specialisation and the compile cache")."""
+    probe = ("import numba.np.ufunc.parallel as p; before = p._is_initialized; "
+             "import gcrflow.engine; print(before, p._is_initialized)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, env=dict(os.environ, NUMBA_NUM_THREADS="1"))
+    assert out.stdout.split() == ["False", "True"]
