@@ -84,6 +84,10 @@ SIZE_QUANTITIES = {
     "force_a_t": "tangential-force anisotropy a_t",
     "sample_fabric_a": "a of the prepared sample",
     "sample_final_friction": "friction reached by the preparation",
+    # what the sizes' samples share: a trend with d can come from their porosity, and a
+    # large packing at kn / (p d) ~ 1e8 often ends off its target (docs/cli.md, prepare)
+    "sample_porosity": "porosity of the prepared sample",
+    "sample_settle_converged": "share of samples settled in equilibrium",
 }
 FRICTION, ANISOTROPY = "peak_friction_angle", "fabric_a"
 

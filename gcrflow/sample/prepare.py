@@ -422,7 +422,15 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                            f"{st.stress:.4g} Pa (target {target_stress:g})")
 
     progress.close()
-    if st.phase == "settle" and not st.settled:
+    if st.phase == "settle" and st.relax == 0 and st.porosity < target_porosity - settle_slack:
+        # the growth (or a friction step) compacted the packing past the target at once: a
+        # large packing at kn / (p d) ~ 1e8 jams denser than a small one at the same friction
+        log.warning("prepare: the packing reached porosity %.4f at friction %.3g, more than "
+                    "prep.settle_porosity_slack (%g) below prep.target_porosity %.4g, before "
+                    "any settling: it jams denser than the target at this friction (a higher "
+                    "prep.initial_friction jams looser)", st.porosity, st.friction,
+                    settle_slack, target_porosity)
+    elif st.phase == "settle" and not st.settled:
         log.warning("prepare: settling stopped after %d chunks at porosity %.4f (target %.4g, "
                     "prep.settle_porosity_slack %g, prep.settle_max_chunks %d) without "
                     "equilibrium at the stress: wall stresses %s Pa", st.relax, st.porosity,

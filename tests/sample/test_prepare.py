@@ -103,6 +103,22 @@ def test_settling_is_bounded_and_says_so(caplog, monkeypatch):
     assert "settling stopped after 1 chunks" in caplog.text
 
 
+def test_a_target_looser_than_the_jam_is_warned_about(caplog, monkeypatch):
+    """A target porosity above what the disks jam at with prep.initial_friction: the growth
+    overshoots it before any friction step or settling; the sample is written, with a
+    warning that says so and what to change."""
+    config = load_config(overrides=[*SMALL[:3], "prep.target_porosity=0.30",
+                                    "prep.settle_porosity_slack=0.005"])
+    monkeypatch.setattr(logging.getLogger("gcrflow"), "propagate", True)
+    with caplog.at_level(logging.WARNING, logger="gcrflow"):
+        ds = prepare(config)
+    assert ds.attrs["porosity"] < 0.295
+    assert ds.attrs["settle_converged"] == 0 and ds.attrs["settle_chunks"] == 0
+    assert ds.attrs["final_friction"] == 0.5  # never lowered
+    assert "jams denser than the target" in caplog.text
+    assert "prep.initial_friction" in caplog.text
+
+
 def test_unreachable_porosity_is_a_clear_error():
     config = load_config(overrides=[*SMALL[:3], "prep.target_porosity=0.12",
                                     "prep.initial_friction=0.05", "prep.min_friction=0.02"])
