@@ -9,10 +9,16 @@ LAMMPS data file. Both codes then advance it the same number of steps of the sam
 (0.2 of the engine's critical step):
 
 * gcrflow: ``run(scene, steps, dt=dt, threads=t)`` after a warm-up run (compilation), timing
-  only the compiled time loop ``loop.advance`` inside ``run`` (not ``prepare``, the initial
-  neighbour list or the contact list built at the end);
+  the compiled time loop ``loop.advance`` inside ``run`` (not ``prepare``, the renumbering of
+  the particles by cell, the initial neighbour list or the contact list built at the end;
+  the whole ``run`` call is timed too, ``run_median``);
 * LAMMPS: ``lmp`` (``mpirun -np ranks``) on the cross-check input of ``gcrflow.io.lammps``
-  without its dumps, timed by its own ``Loop time of ...`` (setup excluded).
+  without its dumps, with its default spatial atom sort, timed by its own ``Loop time of ...``
+  (setup, where it sorts first, excluded).
+
+Both engines run at their defaults (gcrflow renumbers the particles by cell inside ``run``,
+LAMMPS sorts its atoms); the "order" extra runs both in the packing's generation order
+(``cell_sort_every=0``, LAMMPS's sort off).
 
 Each measurement is repeated; the reported figure is the **median**, the best is kept too.
 The end states are compared (stress tensor and contact count, see :func:`tolerances`).
@@ -234,17 +240,11 @@ def benchmark_state(n: int, seed: int = SEED, threads: int | None = None):
 
 
 def cell_sorted(scene):
-    """The same disks renumbered by cell (rows of cells of the neighbour-grid size)."""
-    r = scene.radius
-    cell = 2.0 * float(r.max()) + 0.3 * float(r.mean())
-    xmin, _, ymin, _ = scene.box
-    cx = np.floor((scene.pos[:, 0] - xmin) / cell).astype(np.int64)
-    cy = np.floor((scene.pos[:, 1] - ymin) / cell).astype(np.int64)
-    order = np.lexsort((scene.pos[:, 0], cx, cy))
-    out = scene.copy()
-    for name in ("pos", "vel", "omega", "radius", "clump", "fixed"):
-        setattr(out, name, np.ascontiguousarray(getattr(scene, name)[order]))
-    return out
+    """The same disks renumbered by cell, as ``run`` renumbers them (``engine.reorder``)."""
+    from gcrflow.engine.reorder import permuted
+    from gcrflow.engine.simulation import entry_order
+
+    return permuted(scene, entry_order(scene))
 
 
 def everything_scene(scene, seed: int = SEED):
@@ -330,7 +330,8 @@ def load_state(path):
 
 @contextlib.contextmanager
 def _timed_advance(times: list):
-    """Record the wall time of every call of the compiled loop ``loop.advance``."""
+    """Record the wall time of every call of the compiled loop ``loop.advance`` (a run calls
+    it once per stretch between two renumberings by cell)."""
     from gcrflow.engine import loop
 
     original = loop.advance
@@ -349,23 +350,33 @@ def _timed_advance(times: list):
 
 
 def time_gcrflow(scene, steps: int, dt: float, threads: int, repeats: int, *,
-                 specialize: bool = True, quiet: Quiet | None = None) -> tuple[dict, object]:
-    """Median/best stepping time of ``run`` (after a warm-up); returns (record, last result)."""
+                 specialize: bool = True, cell_sort_every: int | None = None,
+                 quiet: Quiet | None = None) -> tuple[dict, object]:
+    """Median/best stepping time of ``run`` (after a warm-up); returns (record, last result).
+    ``cell_sort_every``: ``run``'s option (None: its default)."""
     from gcrflow.engine import run
 
-    run(scene, 3, dt=dt, threads=threads, specialize=specialize)  # compile, thread pool
+    kw = dict(dt=dt, threads=threads, specialize=specialize)
+    if cell_sort_every is not None:
+        kw["cell_sort_every"] = cell_sort_every
+    run(scene, 3, **kw)  # compile, thread pool
     times: list[float] = []
+    whole: list[float] = []
     box: list = []
 
     def once() -> float:
+        before = len(times)
+        t0 = time.perf_counter()
         with _timed_advance(times):
-            box[:] = [run(scene, steps, dt=dt, threads=threads, specialize=specialize)]
-        return times[-1]
+            box[:] = [run(scene, steps, **kw)]
+        whole.append(time.perf_counter() - t0)
+        return sum(times[before:])
 
     rec = measure(once, repeats, quiet or Quiet())
     result = box[0]
     rec.update(n=scene.count, steps=int(steps), threads=int(threads),
-               specialize=bool(specialize), rebuilds=int(result.rebuilds),
+               specialize=bool(specialize), cell_sort_every=cell_sort_every,
+               run_median=statistics.median(whole), rebuilds=int(result.rebuilds),
                rate=scene.count * steps / rec["median"],
                rate_best=scene.count * steps / rec["best"],
                ns_per_particle_step=1e9 * rec["median"] / (scene.count * steps))
@@ -796,7 +807,8 @@ def run_benchmark(sizes: list[tuple[int, int]], threads: list[int], *, repeats: 
             if do_lammps:
                 for r in threads:
                     say(f"bench: {n} disks, {steps} steps: LAMMPS, {r} rank(s) ...")
-                    rec = time_lammps(scene, steps, dt, r, repeats, d, quiet=quiet)
+                    rec = time_lammps(scene, steps, dt, r, repeats, d, sort=True,
+                                      quiet=quiet)
                     entry["lammps"][str(r)] = rec
                     entry["agreement"][str(r)] = agreement(scene, first, rec, steps, dt, d)
                     g = entry["gcrflow"].get(str(r))
@@ -865,24 +877,24 @@ def _profile_extras(extras, scene, steps, dt, threads, repeats, skip, work, quie
 
 
 def _order_extra(extras, scene, steps, dt, threads, repeats, work, quiet, say, do_lammps):
-    """gcrflow on the same disks renumbered by cell, and LAMMPS with its spatial sort on."""
+    """Both engines in the packing's generation order: gcrflow not renumbering its particles
+    (``cell_sort_every=0``), LAMMPS with its spatial sort off."""
     from gcrflow.io.lammps import write_lammps_data
 
-    rec_all = dict(gcrflow={}, lammps_sorted={})
-    ordered = cell_sorted(scene)
+    rec_all = dict(gcrflow={}, lammps_unsorted={})
     for t in threads:
-        say(f"bench: {scene.count} disks, cell-sorted order, gcrflow {t} thread(s) ...")
-        rec, res = time_gcrflow(ordered, steps, dt, t, repeats, quiet=quiet)
+        say(f"bench: {scene.count} disks, generation order, gcrflow {t} thread(s) ...")
+        rec, res = time_gcrflow(scene, steps, dt, t, repeats, cell_sort_every=0, quiet=quiet)
         rec["contacts_end"] = int(res.contacts.count)
         rec_all["gcrflow"][str(t)] = rec
     if do_lammps:
-        d = Path(work) / "sorted"
+        d = Path(work) / "unsorted"
         d.mkdir(exist_ok=True)
         write_lammps_data(scene, d / "data.lmp")
         for r in threads:
-            say(f"bench: {scene.count} disks, LAMMPS with atom sorting, {r} rank(s) ...")
-            rec_all["lammps_sorted"][str(r)] = time_lammps(scene, steps, dt, r, repeats, d,
-                                                           sort=True, quiet=quiet)
+            say(f"bench: {scene.count} disks, LAMMPS without atom sorting, {r} rank(s) ...")
+            rec_all["lammps_unsorted"][str(r)] = time_lammps(scene, steps, dt, r, repeats, d,
+                                                             sort=False, quiet=quiet)
     extras.setdefault("order", {})[str(scene.count)] = rec_all
 
 
@@ -913,9 +925,9 @@ def markdown_report(res: dict) -> str:
     """The tables of BENCHMARKS.md from :func:`run_benchmark`'s result."""
     threads = [str(t) for t in res["threads"]]
     rows = ["| disks | steps | cores | gcrflow Mps/s | LAMMPS Mps/s | gcrflow / LAMMPS | "
-            "gcrflow ns/ps | LAMMPS ns/ps | agree (stress diff / tol, contacts) | "
-            "load1 / foreign CPU (gcrflow; LAMMPS) |",
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+            "gcrflow ns/ps | LAMMPS ns/ps | gcrflow whole run() Mps/s | "
+            "agree (stress diff / tol, contacts) | load1 / foreign CPU (gcrflow; LAMMPS) |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     for e in res["sizes"]:
         for t in threads:
             g = e["gcrflow"].get(t)
@@ -931,7 +943,9 @@ def markdown_report(res: dict) -> str:
                      _m(lam["rate"]) if lam else "-",
                      f"{g['rate'] / lam['rate']:.2f}" if (g and lam) else "-",
                      f"{g['ns_per_particle_step']:.0f}" if g else "-",
-                     f"{lam['ns_per_particle_step']:.0f}" if lam else "-", agree,
+                     f"{lam['ns_per_particle_step']:.0f}" if lam else "-",
+                     _m(e["n"] * e["steps"] / g["run_median"]) if g and "run_median" in g
+                     else "-", agree,
                      f"{_loads(g) if g else '-'}; {_loads(lam) if lam else '-'}"]
             rows.append("| " + " | ".join(cells) + " |")
     out = ["### Speed, same state, same steps (median of "
@@ -962,12 +976,12 @@ def markdown_report(res: dict) -> str:
                            base.get((rec["n"], t))))
         for n, o in ex.get("order", {}).items():
             for t, rec in o["gcrflow"].items():
-                out.append(row("disk-only, particles renumbered by cell", rec,
+                out.append(row("disk-only, generation order (cell_sort_every=0)", rec,
                                base.get((int(n), t))))
-            for r, rec in o["lammps_sorted"].items():
+            for r, rec in o.get("lammps_unsorted", {}).items():
                 ref = lam_base.get((int(n), r))
-                rel = f"{rec['rate'] / ref['rate']:.2f}x vs LAMMPS unsorted" if ref else "-"
-                out.append(f"| LAMMPS with its atom sort on | {rec['n']:,} | {rec['steps']} | "
+                rel = f"{rec['rate'] / ref['rate']:.2f}x vs LAMMPS sorted" if ref else "-"
+                out.append(f"| LAMMPS with its atom sort off | {rec['n']:,} | {rec['steps']} | "
                            f"{r} | {_m(rec['rate'])} | {rec['ns_per_particle_step']:.0f} | "
                            f"{rel} | {_loads(rec)} |")
         out.append("")

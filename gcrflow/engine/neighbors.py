@@ -199,36 +199,42 @@ def transpose_pairs(n, row_start, pair_j):
 
 
 @njit(cache=True, error_model="numpy")
-def segment_closest(px, py, x0, y0, x1, y1):
-    """Closest point of segment (x0, y0)-(x1, y1) to (px, py)."""
+def segment_parameter(px, py, x0, y0, x1, y1):
+    """Position t of the projection of (px, py) on the line (x0, y0) + t (x1 - x0, y1 - y0)."""
     ex = x1 - x0
     ey = y1 - y0
-    t = ((px - x0) * ex + (py - y0) * ey) / (ex * ex + ey * ey)
-    if t < 0.0:
-        t = 0.0
-    elif t > 1.0:
-        t = 1.0
-    return x0 + t * ex, y0 + t * ey
+    return ((px - x0) * ex + (py - y0) * ey) / (ex * ex + ey * ey)
+
+
+@njit(cache=True, error_model="numpy")
+def segment_closest(px, py, x0, y0, x1, y1):
+    """Closest point of segment (x0, y0)-(x1, y1) to (px, py); an end point exactly."""
+    t = segment_parameter(px, py, x0, y0, x1, y1)
+    if t <= 0.0:
+        return x0, y0
+    if t >= 1.0:
+        return x1, y1
+    return x0 + t * (x1 - x0), y0 + t * (y1 - y0)
 
 
 @njit(cache=True, error_model="numpy")
 def wall_touch_point(px, py, x0, y0, x1, y1, reach):
-    """Closest point of a one-sided segment to (px, py) and whether it can push there.
+    """Closest point of a one-sided segment to (px, py) (:func:`segment_closest`) and whether
+    it can push there.
 
     The face pushes only a centre on its normal side, rot90(p1 - p0), or at most ``reach``
     behind it (a neighbour candidate that may cross back within the skin); an end point is
     a corner of the wall's body and pushes from every side, so a disk beside the end of a
     segment, even behind its line, is held off instead of tunnelling across the line."""
+    t = segment_parameter(px, py, x0, y0, x1, y1)
+    qx, qy = segment_closest(px, py, x0, y0, x1, y1)
+    if t <= 0.0 or t >= 1.0:
+        return qx, qy, True
     ex = x1 - x0
     ey = y1 - y0
-    t = ((px - x0) * ex + (py - y0) * ey) / (ex * ex + ey * ey)
-    if t <= 0.0:
-        return x0, y0, True
-    if t >= 1.0:
-        return x1, y1, True
     # signed distance along the normal, scaled by the length
     side = (px - x0) * (-ey) + (py - y0) * ex
-    return x0 + t * ex, y0 + t * ey, side > -reach * np.sqrt(ex * ex + ey * ey)
+    return qx, qy, side > -reach * np.sqrt(ex * ex + ey * ey)
 
 
 @njit(cache=True, error_model="numpy")

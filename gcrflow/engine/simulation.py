@@ -16,13 +16,17 @@ import numpy as np
 from . import guards, loop
 from .clump_mass import clumps_mass_properties
 from .guards import SimulationError
-from .neighbors import csr_from_lists, minimum_image
+from .neighbors import csr_from_lists, minimum_image, segment_closest
+from .reorder import cell_order, inverse, permuted, restart_order
 from .state import Bonds, ContactHistory, RestartState, Scene, state_fingerprint
 from .timestep import critical_step_from_bound
 
 INTEGRATORS = {"verlet": loop.VERLET, "leapfrog": loop.LEAPFROG}
 #: scenes smaller than this run on one thread unless ``threads`` is given
 SERIAL_BELOW = 4096
+#: steps between two renumberings of the particles by cell (``reorder``), at multiples of the
+#: absolute step count so that a run split in two renumbers at the same steps
+CELL_SORT_EVERY = 10_000
 
 
 @dataclass
@@ -89,6 +93,14 @@ def _f(a, shape=None) -> np.ndarray:
 def default_skin(radius: np.ndarray) -> float:
     """Verlet skin: 0.3 of the mean radius (a rebuild when a disk moved 0.15 r)."""
     return 0.3 * float(np.mean(radius)) if radius.size else 0.0
+
+
+def neighbour_cell_size(radius: np.ndarray, box, skin: float) -> float:
+    """Side of the neighbour grid's cells: the largest diameter plus the skin, coarser in a
+    sparse scene (at most about 4 disks' share of the area per cell) so the grid stays O(N)."""
+    xmin, xmax, ymin, ymax = box
+    cell = 2.0 * float(radius.max(initial=0.0)) + skin
+    return max(cell, float(np.sqrt((xmax - xmin) * (ymax - ymin) / (4.0 * radius.shape[0]))))
 
 
 def _unwrap_members(pos: np.ndarray, clump: np.ndarray, period) -> None:
@@ -211,9 +223,7 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
         skin = default_skin(radius)
     if not (skin >= 0 and np.isfinite(skin)):
         raise ValueError(f"neighbour skin must be >= 0, got {skin!r}")
-    cell_size = 2.0 * float(radius.max(initial=0.0)) + skin
-    # a sparse scene in a large box: coarser cells, so the grid stays O(N)
-    cell_size = max(cell_size, np.sqrt((xmax - xmin) * (ymax - ymin) / (4.0 * n)))
+    cell_size = neighbour_cell_size(radius, scene.box, skin)
     for axis, length in (("x", lx), ("y", ly)):
         if length and length <= 2.0 * cell_size:
             raise ValueError(
@@ -316,9 +326,32 @@ def _critical(prep: _Prepared, damping_ratio: float) -> float:
     return critical_step_from_bound(lam, damping_ratio)
 
 
+def sort_cell_size(scene: Scene) -> float:
+    """Side of the cells :func:`run` sorts the particles by: the largest diameter (about the
+    neighbour grid's, but independent of the skin, so the skin never changes the order)."""
+    return neighbour_cell_size(scene.radius, scene.box, 0.0)
+
+
+def entry_order(scene: Scene, cell_sort_every: int = CELL_SORT_EVERY) -> np.ndarray | None:
+    """The particle order a run of ``scene`` starts in (new particle k = scene particle
+    order[k]): the order the run that produced the scene ended in, if its restart state is
+    the scene's and this is not a renumbering step; else the scene sorted by cell. None with
+    ``cell_sort_every`` = 0 (the scene's own order)."""
+    if cell_sort_every == 0:
+        return None
+    kept = restart_order(scene)
+    if kept is not None and scene.step % cell_sort_every != 0:
+        return kept
+    return cell_order(scene.pos, scene.box, sort_cell_size(scene))
+
+
 def critical_time_step(scene: Scene, skin: float | None = None) -> float:
-    """Critical time step (s) of the scene's current contacts (see ``timestep``)."""
-    return _critical(prepare(scene, skin), scene.material.damping_ratio)
+    """Critical time step (s) of the scene's current contacts (see ``timestep``), summed in
+    the order :func:`run` works in, so ``run(scene, dt=critical_time_step(scene))`` is
+    accepted to the last bit."""
+    order = entry_order(scene)
+    inner = scene if order is None else permuted(scene, order)
+    return _critical(prepare(inner, skin), scene.material.damping_ratio)
 
 
 def run(
@@ -335,6 +368,7 @@ def run(
     threads: int | None = None,
     specialize: bool = True,
     damping_flow=None,
+    cell_sort_every: int = CELL_SORT_EVERY,
 ) -> RunResult:
     """Advance ``scene`` by ``steps`` steps and return the new state and its contacts.
 
@@ -348,6 +382,10 @@ def run(
     (m): local damping then acts on each body's velocity relative to L (x - origin) and its
     spin relative to (L[1][0] - L[0][1]) / 2, so that it does not resist the homogeneous
     deformation imposed by moving walls (None: on the absolute velocities).
+    ``cell_sort_every``: the run works on the particles renumbered by cell (``reorder``),
+    again every that many steps (at multiples of the absolute step), and returns everything
+    in the scene's own numbering; 0 keeps the scene's order (a benchmark baseline: the same
+    physics, rounded in another summation order).
     """
     started = _time.perf_counter()
     if int(steps) != steps or steps < 0:
@@ -356,6 +394,10 @@ def run(
         raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got {integrator!r}")
     if not (max_overlap > 0):
         raise ValueError(f"max_overlap must be > 0, got {max_overlap!r}")
+    if int(cell_sort_every) != cell_sort_every or cell_sort_every < 0:
+        raise ValueError(f"cell_sort_every must be a non-negative integer, got "
+                         f"{cell_sort_every!r}")
+    cell_sort_every = int(cell_sort_every)
     previous_threads = numba.get_num_threads()
     if threads is None and scene.count < SERIAL_BELOW:
         threads = 1  # fork-join overhead outweighs the work; results are identical anyway
@@ -366,7 +408,10 @@ def run(
             )
         numba.set_num_threads(threads)
     try:
-        prep = prepare(scene, skin, max_overlap, specialize, damping_flow)
+        scene.validate()
+        order = entry_order(scene, cell_sort_every)
+        inner = scene if order is None else permuted(scene, order)
+        prep = prepare(inner, skin, max_overlap, specialize, damping_flow)
         zeta = scene.material.damping_ratio
         dt_c = _critical(prep, zeta)
         if dt is None:
@@ -379,28 +424,97 @@ def run(
             raise ValueError(
                 f"time step {dt:.6g} s exceeds the critical step {dt_c:.6g} s of this scene"
             )
-        damp = np.sqrt(1.0 + zeta * zeta) - zeta
-        lambda_limit = (2.0 * damp / dt) ** 2
-        # Verlet's energy oscillates by up to 1 / (1 - (dt/dt_c)^2) of a stable system's
-        # energy; growth beyond that plus the tolerance is an instability
-        ratio = min(dt / dt_c, 0.999) if np.isfinite(dt_c) else 0.0
-        energy_allowance = energy_tolerance + 1.0 / (1.0 - ratio * ratio) - 1.0
-        force, torque, resume = _last_forces(prep, integrator)
-        status, step, particle, value, nb, wnb, rebuilds = loop.advance(
-            int(steps), int(scene.step), float(dt), INTEGRATORS[integrator], resume, force,
-            torque, prep.particles, prep.clumps, prep.walls, prep.bonds, prep.bond_ends, prep.nb,
-            prep.wnb, prep.geometry, prep.physics, prep.springs, prep.rotation, lambda_limit,
-            int(energy_every), float(energy_allowance),
-        )
-        if status != guards.OK:
-            raise SimulationError(status, int(step), int(particle),
-                                  _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb))
-        prep.nb, prep.wnb = nb, wnb
-        restart = _restart_state(prep, force, torque, integrator)
-        result = _finish(scene, prep, int(steps), float(dt), dt_c, rebuilds, restart)
+        options = (float(dt), integrator, int(energy_every), float(energy_tolerance),
+                   max_overlap)
+        done = rebuilds = 0
+        while True:
+            chunk = int(steps) - done
+            if order is not None:
+                chunk = min(chunk, cell_sort_every - inner.step % cell_sort_every)
+            result = _advance(inner, prep, chunk, dt_c, options, order)
+            done += chunk
+            rebuilds += result.rebuilds
+            if done == steps:
+                break
+            # renumber by cell again: the run goes on as a restart from this state would
+            resort = cell_order(result.scene.pos, result.scene.box, sort_cell_size(scene),
+                                labels=order)
+            inner, order = permuted(result.scene, resort), order[resort]
+            prep = prepare(inner, skin, max_overlap, specialize, damping_flow)
+            lam = loop.critical_bound(prep.particles, prep.clumps, prep.walls, prep.bonds,
+                                      prep.nb, prep.wnb, prep.springs, prep.geometry[1],
+                                      prep.rotation)
+            if critical_step_from_bound(lam, zeta) < dt:
+                raise SimulationError(guards.STEP_TOO_LARGE, int(inner.step), -1,
+                                      _detail(guards.STEP_TOO_LARGE, lam, dt, zeta,
+                                              max_overlap, prep, prep.nb, prep.wnb))
+        result.rebuilds = rebuilds
+        result.dt_critical = dt_c
+        result.steps = int(steps)
+        if order is not None:
+            result = _in_scene_numbering(result, order)
     finally:
         numba.set_num_threads(previous_threads)
     result.wall_time_s = _time.perf_counter() - started
+    return result
+
+
+def _advance(scene: Scene, prep: _Prepared, steps: int, dt_c: float, options: tuple,
+             order: np.ndarray | None) -> RunResult:
+    """Run the compiled loop ``steps`` steps on ``prep`` (``scene`` as prepared) and measure
+    the end state. A guard that fires raises SimulationError naming the particle in the
+    numbering of the caller's scene (``order``: the loop's particle k is its order[k])."""
+    dt, integrator, energy_every, energy_tolerance, max_overlap = options
+    zeta = scene.material.damping_ratio
+    damp = np.sqrt(1.0 + zeta * zeta) - zeta
+    lambda_limit = (2.0 * damp / dt) ** 2
+    # Verlet's energy oscillates by up to 1 / (1 - (dt/dt_c)^2) of a stable system's
+    # energy; growth beyond that plus the tolerance is an instability
+    ratio = min(dt / dt_c, 0.999) if np.isfinite(dt_c) else 0.0
+    energy_allowance = energy_tolerance + 1.0 / (1.0 - ratio * ratio) - 1.0
+    force, torque, resume = _last_forces(prep, integrator)
+    status, step, particle, value, nb, wnb, rebuilds = loop.advance(
+        int(steps), int(scene.step), float(dt), INTEGRATORS[integrator], resume, force,
+        torque, prep.particles, prep.clumps, prep.walls, prep.bonds, prep.bond_ends, prep.nb,
+        prep.wnb, prep.geometry, prep.physics, prep.springs, prep.rotation, lambda_limit,
+        int(energy_every), float(energy_allowance),
+    )
+    if status != guards.OK:
+        detail, who = _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb, order), \
+            int(particle)
+        if order is not None and who >= 0:
+            who = int(order[who])
+        raise SimulationError(status, int(step), who, detail)
+    prep.nb, prep.wnb = nb, wnb
+    restart = _restart_state(prep, force, torque, integrator)
+    return _finish(scene, prep, int(steps), float(dt), dt_c, rebuilds, restart)
+
+
+def _in_scene_numbering(result: RunResult, order: np.ndarray) -> RunResult:
+    """``result`` of a run on the particles renumbered by ``order`` (the run's particle k is
+    the scene's order[k]) in the scene's own numbering: the scene, its restart state (which
+    keeps the order, so the next run continues in it) and the contact list, pair contacts
+    listed i < j by (i, j), then wall contacts by (i, wall), as the loop lists them."""
+    scene = permuted(result.scene, inverse(order))
+    if scene.restart is None:
+        scene.restart = RestartState(fingerprint=state_fingerprint(scene))
+    scene.restart.order = order.copy()
+    c = result.contacts
+    i, j = order[c.i], c.j.astype(np.int64)
+    pair = j >= 0
+    j[pair] = order[j[pair]]
+    # a pair listed the other way round: n from i to j turns, t = rot90(n) with it, so
+    # ft and fn keep their values
+    swap = pair & (j < i)
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    sign = np.where(swap, -1.0, 1.0)
+    wall = np.where(pair, -1, -1 - j)
+    rank = np.lexsort((j, wall, i, ~pair))
+    result.contacts = Contacts(
+        i=i[rank].astype(np.int32), j=j[rank].astype(np.int32), fn=c.fn[rank], ft=c.ft[rank],
+        nx=(sign * c.nx)[rank], ny=(sign * c.ny)[rank], cx=c.cx[rank], cy=c.cy[rank],
+    )
+    result.scene = scene
     return result
 
 
@@ -443,7 +557,7 @@ def _restart_state(prep: _Prepared, force, torque, integrator: str) -> RestartSt
     return state
 
 
-def _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb) -> str:
+def _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb, order=None) -> str:
     if status == guards.STEP_TOO_LARGE:
         dt_now = critical_step_from_bound(value, zeta)
         return f"dt {dt:.6g} s, critical step now {dt_now:.6g} s; use a smaller step factor"
@@ -460,6 +574,8 @@ def _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb) -> str:
             np.zeros((0, 2)) if walls is None else walls[0],
             np.zeros((0, 2)) if walls is None else walls[1],
         )
+        if order is not None and who >= 0:
+            who = int(order[who])
         return f"particle {who}: overlap {ratio:.3g} of its radius > limit {max_overlap:g}"
     return "see the step and particle"
 
@@ -557,7 +673,8 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
         p0, p1 = prep.walls[0], prep.walls[1]
         q = np.empty((wi.size, 2))
         for k in range(wi.size):
-            q[k] = _closest(pos[wi[k]], p0[wall_of[k]], p1[wall_of[k]])
+            a, b = p0[wall_of[k]], p1[wall_of[k]]
+            q[k] = segment_closest(pos[wi[k], 0], pos[wi[k], 1], a[0], a[1], b[0], b[1])
         dw = pos[wi] - q
         distw = np.hypot(dw[:, 0], dw[:, 1])
         nw = -dw / np.where(distw > 0, distw, 1.0)[:, None]
@@ -615,8 +732,3 @@ def _finish(scene: Scene, prep: _Prepared, steps: int, dt: float, dt_c: float,
                      dt_critical=dt_c, steps=steps, rebuilds=int(rebuilds), wall_time_s=0.0,
                      features=prep.features)
 
-
-def _closest(p, a, b):
-    e = b - a
-    t = np.clip(np.dot(p - a, e) / np.dot(e, e), 0.0, 1.0)
-    return a + t * e

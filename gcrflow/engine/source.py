@@ -111,14 +111,13 @@ def launch_parallel_backend() -> None:
 
 def configure_numba_cache() -> None:
     """Point Numba's cache at :func:`cache_directory`, unless ``NUMBA_CACHE_DIR`` is set,
-    serialise cache writes across processes and start the threading layer.
+    and serialise cache writes across processes.
 
     Must run before the engine's kernels are decorated (``gcrflow.engine`` does it first).
     """
     import numba
 
     serialise_cache_writes()
-    launch_parallel_backend()
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
     directory = cache_directory()

@@ -199,6 +199,9 @@ class RestartState:
     clump_offset: np.ndarray | None = None
     clump_force: np.ndarray | None = None
     clump_torque: np.ndarray | None = None
+    #: the particle order the run worked in when it ended (``reorder``): its particle k was
+    #: this scene's particle order[k]; the next run continues in it (None: it sorts afresh)
+    order: np.ndarray | None = None
 
     def valid_for(self, scene: Scene) -> bool:
         """Whether this state belongs to ``scene`` as it is now (nothing changed since)."""
@@ -213,6 +216,8 @@ class RestartState:
                 return False
         if (self.force is None) != (self.torque is None):
             return False
+        if self.order is not None and not _is_permutation(self.order, n):
+            return False
         clump_state = [getattr(self, k) for k in shapes if k.startswith("clump_")
                        and k not in ("clump_force", "clump_torque")]
         if m and any(v is None for v in clump_state):
@@ -221,6 +226,15 @@ class RestartState:
                                              or self.clump_torque is None):
             return False
         return self.fingerprint == state_fingerprint(scene)
+
+
+def _is_permutation(order, n: int) -> bool:
+    """Whether ``order`` holds each of 0 .. n - 1 exactly once."""
+    order = np.asarray(order)
+    if order.shape != (n,) or not np.issubdtype(order.dtype, np.integer):
+        return False
+    return n == 0 or (order.min() >= 0 and order.max() < n
+                      and bool(np.all(np.bincount(order, minlength=n) == 1)))
 
 
 def state_fingerprint(scene: Scene) -> str:

@@ -128,6 +128,8 @@ RESTART_PARTICLE_VARS = {
                                "body frame, x (restart)"),
     "restart_clump_offset_y": (F8, "m", "member offset from its clump centre in the clump's "
                                "body frame, y (restart)"),
+    "restart_order": (I8, "1", "the particle order the run ended in: its particle k was "
+                      "particle restart_order[k] of this file (restart)"),
 }
 RESTART_CLUMP_VARS = {
     "restart_clump_x": (F8, "m", "clump centre of mass x (restart)"),
@@ -264,7 +266,7 @@ def scene_to_dataset(scene: Scene, result=None) -> xr.Dataset:
         attrs[name] = float(getattr(scene.material, name))
     attrs["time"] = float(scene.time)
     attrs["step"] = np.int64(scene.step)
-    if "restart_clump_x" in v or "restart_force_x" in v:
+    if any(name.startswith("restart_") for name in v):
         attrs["restart_fingerprint"] = scene.restart.fingerprint
 
     if result is not None:
@@ -294,6 +296,8 @@ def _restart_variables(scene: Scene, v: dict) -> None:
     r = scene.restart
     if r is None or not r.valid_for(scene):
         return
+    if r.order is not None:
+        v["restart_order"] = _var("restart_order", r.order)
     if r.force is not None:
         v["restart_force_x"] = _var("restart_force_x", r.force[:, 0])
         v["restart_force_y"] = _var("restart_force_y", r.force[:, 1])
@@ -325,7 +329,7 @@ def _read_restart(ck: _Checker, scene: Scene) -> RestartState | None:
     if p is None and c is None:
         return None
     p, c = p or {}, c or {}
-    ck.finite(p, list(p), "particle")
+    ck.finite(p, [name for name in p if name != "restart_order"], "particle")
     ck.finite(c, list(c), "clump")
 
     def pair(table, x, y):
@@ -342,7 +346,7 @@ def _read_restart(ck: _Checker, scene: Scene) -> RestartState | None:
         clump_mass=c.get("restart_clump_mass"), clump_inertia=c.get("restart_clump_inertia"),
         clump_offset=pair(p, "restart_clump_offset_x", "restart_clump_offset_y"),
         clump_force=pair(c, "restart_clump_fx", "restart_clump_fy"),
-        clump_torque=c.get("restart_clump_torque"),
+        clump_torque=c.get("restart_clump_torque"), order=p.get("restart_order"),
     )
     return r if r.valid_for(scene) else None
 

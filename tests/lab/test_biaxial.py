@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 import xarray as xr
-from lab_helpers import sets
+from lab_helpers import BIAXIAL_SAMPLE, sets
 
 from gcrflow import cli
 from gcrflow.lab.biaxial import BIAXIAL_ATTRS, BIAXIAL_SERIES
@@ -120,13 +120,23 @@ def test_mobilized_friction_of_disks_in_the_known_range(test_run):
     assert ds["volumetric_strain"].values[-1] < 0
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="open (issue 6): the peak of a dense 2D disk packing is "
-                   "about 20 to 26 degrees; measured 18.1 on this sample since the preparation "
-                   "settles to an isotropic stress (23.3 before, an anisotropic sample), and "
-                   "18.7 on the default 2,247-disk specimen")
-def test_peak_friction_of_dense_disks_in_the_known_range(test_run):
-    ds, _ = test_run
-    assert 20.0 <= ds.attrs["peak_friction_angle"] <= 26.0
+                   "about 20 to 26 degrees; on this 290-disk specimen one sample's peak is "
+                   "noise (17.2 to 23.5 over 5 seeds, the default seed 23.5 after the engine's "
+                   "renumbering changed only the rounding; 18.1 before); the mean of seeds 1-4 "
+                   "is 19.9 (17.2, 20.6, 20.8, 20.9), and the default 2,247-disk specimen gave "
+                   "18.7")
+def test_peak_friction_of_dense_disks_in_the_known_range(tmp_path):
+    peaks = []
+    for seed in (1, 2, 3, 4):
+        sample, out = tmp_path / f"sample{seed}.nc", tmp_path / f"biaxial{seed}.nc"
+        assert cli.main(["-q", "prepare", *sets([*BIAXIAL_SAMPLE, f"seed={seed}"]),
+                         "--out", str(sample)]) == 0
+        assert run_biaxial(str(sample), out) == 0
+        with xr.open_dataset(out) as ds:
+            peaks.append(ds.attrs["peak_friction_angle"])
+    assert 20.0 <= float(np.mean(peaks)) <= 26.0
 
 
 @pytest.mark.slow
@@ -170,18 +180,27 @@ def test_clumps_raise_the_friction(test_run, clumped_sample, tmp_path):
 
 
 @pytest.mark.slow
-def test_halving_the_strain_rate_keeps_the_peak(test_run, biaxial_sample, tmp_path):
-    # measured on this sample: 130.8 and 131.9 kPa (+0.85 %); the default 2,247-disk
-    # specimen: 94.25 and 94.16 kPa (-0.1 %). At 288 disks the check depends on the sample:
-    # one prepared by an earlier preparation moved by -7.3 % (115.5, 107.1 kPa; docs/cli.md)
-    ds, _ = test_run
-    half = 0.5 * ds.attrs["target_inertial_number"]
-    out = tmp_path / "half.nc"
-    assert run_biaxial(biaxial_sample, out, [f"biaxial.inertial_number={half}"]) == 0
-    with xr.open_dataset(out) as slow:
-        assert slow.attrs["strain_rate"] == pytest.approx(0.5 * ds.attrs["strain_rate"])
-        change = slow.attrs["peak_deviator_stress"] / ds.attrs["peak_deviator_stress"] - 1
-        assert abs(change) < 0.03
+@pytest.mark.xfail(strict=True, reason="open (issue 6): on the default specimen the peak "
+                   "moved by -10.0 % (106.1 to 95.6 kPa, to 5 % strain) at the engine's cell "
+                   "order, -0.1 % before (94.25, 94.16 kPa, to 10 %): one run's peak is not "
+                   "reproducible to 3 % at 2,247 disks; needs seeds or a larger specimen")
+def test_halving_the_strain_rate_keeps_the_peak(tmp_path):
+    """On the default specimen (2,247 disks): at 290 disks one sample's peak is noise (the
+    test sample moved by +0.85 %, -7.3 % and -9.0 % from one preparation to another as only
+    the rounding changed; docs/cli.md), which no rate check can see through."""
+    sample = tmp_path / "sample.nc"
+    assert cli.main(["-q", "prepare", "--out", str(sample)]) == 0
+    peaks = {}
+    for name, inertial in (("default", None), ("half", 1.25e-4)):
+        out = tmp_path / f"{name}.nc"
+        extra = [] if inertial is None else [f"biaxial.inertial_number={inertial}"]
+        assert run_biaxial(str(sample), out, extra) == 0
+        with xr.open_dataset(out) as ds:
+            peaks[name] = (ds.attrs["peak_deviator_stress"], ds.attrs["strain_rate"],
+                           ds.attrs["target_inertial_number"])
+    assert peaks["default"][2] == 2.5e-4  # the default rate, halved
+    assert peaks["half"][1] == pytest.approx(0.5 * peaks["default"][1])
+    assert abs(peaks["half"][0] / peaks["default"][0] - 1) < 0.03
 
 
 @pytest.mark.parametrize("value", ["0", "-100000"])

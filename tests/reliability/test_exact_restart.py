@@ -25,12 +25,23 @@ def scene(request):
     return pile(seed=2, clumps=True, bonds=True)
 
 
+#: renumber the particles by cell at steps 250 and 500: one inside each chunk (150: the split
+#: at step 300 falls on a renumbering step)
+EVERY = 250
+
+
+@pytest.mark.parametrize("every", [None, EVERY, 150])
 @pytest.mark.parametrize("integrator", ["verlet", "leapfrog"])
-def test_chunked_run_is_bit_identical(scene, integrator):
-    whole = run(scene, A + B, integrator=integrator, skin=SKIN)
-    first = run(scene, A, integrator=integrator, skin=SKIN)
-    second = run(first.scene, B, dt=first.dt, integrator=integrator, skin=SKIN)
-    assert first.rebuilds > 0 and second.rebuilds > 0
+def test_chunked_run_is_bit_identical(scene, integrator, every):
+    kw = dict(integrator=integrator, skin=SKIN)
+    if every:
+        kw["cell_sort_every"] = every
+    whole = run(scene, A + B, **kw)
+    first = run(scene, A, **kw)
+    second = run(first.scene, B, dt=first.dt, **kw)
+    # (renumbering every 150 steps, each stretch starts on fresh lists: the settling pile
+    # may need no rebuild in one)
+    assert first.rebuilds > 0 and (second.rebuilds > 0 or every == 150)
     assert first.scene.history.i.size > 0
     assert differences(result_bits(second), result_bits(whole)) == []
     if scene.bonds.count:  # the run did break bonds, on both sides of the restart
@@ -39,15 +50,16 @@ def test_chunked_run_is_bit_identical(scene, integrator):
 
 @pytest.mark.parametrize("integrator", ["verlet", "leapfrog"])
 def test_restart_through_a_written_scene(scene, integrator, tmp_path):
-    whole = run(scene, A + B, integrator=integrator, skin=SKIN)
-    first = run(scene, A, integrator=integrator, skin=SKIN)
+    kw = dict(integrator=integrator, skin=SKIN, cell_sort_every=EVERY)
+    whole = run(scene, A + B, **kw)
+    first = run(scene, A, **kw)
     path = tmp_path / "a.nc"
     write_scene(first.scene, path, first)
     back = read_scene(path)
-    if integrator == "verlet" or scene.clump_count:  # the file carries the loop state
-        assert back.restart is not None
+    # the file carries the loop state, the particle order the run ended in at least
+    assert back.restart is not None and back.restart.order is not None
     assert differences(scene_bits(back), scene_bits(first.scene)) == []
-    second = run(back, B, dt=first.dt, integrator=integrator, skin=SKIN)
+    second = run(back, B, dt=first.dt, **kw)
     assert differences(result_bits(second), result_bits(whole)) == []
 
 

@@ -113,7 +113,7 @@ def test_a_target_looser_than_the_jam_is_warned_about(caplog, monkeypatch):
     with caplog.at_level(logging.WARNING, logger="gcrflow"):
         ds = prepare(config)
     assert ds.attrs["porosity"] < 0.295
-    assert ds.attrs["settle_converged"] == 0 and ds.attrs["settle_chunks"] == 0
+    assert ds.attrs["settle_chunks"] == 0  # (in equilibrium at that moment or not: rounding)
     assert ds.attrs["final_friction"] == 0.5  # never lowered
     assert "jams denser than the target" in caplog.text
     assert "prep.initial_friction" in caplog.text

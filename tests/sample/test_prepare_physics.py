@@ -3,7 +3,7 @@
 Frictionless bidisperse disks (1 : 1.4, equal numbers) grown by radius expansion alone jam at a
 packing fraction near 0.84 with an isostatic mechanical coordination number near 4 (O'Hern et
 al. 2003), measured away from the walls (the wall layer is looser); with friction the packing
-jams looser with fewer contacts. About 390 disks in a 50 mm box, about a minute each.
+jams looser with fewer contacts. About 390 disks in a 50 mm box, about 10 s each.
 """
 
 from __future__ import annotations
@@ -26,7 +26,10 @@ def _jammed(friction: float) -> dict:
         f"sample.width={WIDTH}", f"sample.height={WIDTH}", f"sample.base_diameter={D}",
         "sample.distribution=bidisperse", "sample.size_ratio=1.4",
         f"prep.initial_friction={friction}",
-        "prep.target_porosity=0.5",  # above any jammed porosity: expansion alone, no friction steps
+        # above any jammed porosity: expansion alone, no friction steps; the slack lets the
+        # settling run on to equilibrium (isostaticity is a property of a packing at rest:
+        # the state at the first jam, still moving, measured Z 3.6 to 3.9 as rounding went)
+        "prep.target_porosity=0.25", "prep.settle_porosity_slack=0.1",
     ])
     return prepare(config)
 
@@ -84,9 +87,12 @@ def test_frictionless_bidisperse_jams_near_0_84_and_isostatic(frictionless):
     lo, hi = _window()
     phi = interior_packing_fraction(ds["x"].values, ds["y"].values, ds["radius"].values, lo, hi)
     z = interior_coordination(ds, lo, hi)
-    # O'Hern et al. 2003: phi_J = 0.842 in the thermodynamic limit (measured here 0.837)
+    # O'Hern et al. 2003: phi_J = 0.842 in the thermodynamic limit (measured here 0.832 and
+    # 0.835 in two summation orders)
     assert 0.825 <= phi <= 0.855, phi
-    # isostatic: 2 d = 4 contacts per non-rattler disk (measured 3.92; finite N, p / kn ~ 1e-5)
+    # isostatic: 2 d = 4 contacts per non-rattler disk (measured 3.91 and 3.88; finite N,
+    # p / kn ~ 1e-5)
+    assert ds.attrs["settle_converged"] == 1
     assert 3.8 <= z <= 4.1, z
     assert ds.attrs["wall_stress"] == pytest.approx(1000.0, rel=0.05)
     assert ds.attrs["final_friction"] == 0.0
@@ -101,8 +107,8 @@ def test_friction_jams_looser_with_fewer_contacts(frictionless, frictional):
                                               ds["radius"].values, lo, hi)
         z[name] = ds.attrs["mechanical_coordination_number"]
     assert phi["frictional"] < phi["frictionless"] - 0.01, phi
-    # method.md: with high friction the coordination number falls towards 3 (measured: 3.02
-    # at friction 0.5 against 3.64 without, both over all non-rattlers, walls included)
+    # method.md: with high friction the coordination number falls towards 3 (measured: 3.00
+    # at friction 0.5 against 3.70 without, both over all non-rattlers, walls included)
     assert z["frictional"] < z["frictionless"] - 0.3, z
     assert z["frictional"] < 3.3, z
 

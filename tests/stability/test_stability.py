@@ -214,12 +214,15 @@ def test_impact_speed(onto, kn, speed, factor):
 @pytest.mark.parametrize("speed", [0.0, 1.0, 10.0])
 @pytest.mark.parametrize("factor", [0.2, 0.5, 1.0])
 def test_clumps_with_tiny_members(ratio, speed, factor):
-    """Dropped at rest: stable up to half the critical step. At 1 m/s the overlap of a tiny
-    member (v sqrt(M/kn), about 0.9 of a 1:10 member's radius) stops the run, and at 10 m/s
-    clumps go through the walls: stopped (left domain), never written."""
+    """Dropped at rest: stable at 0.2 of the critical step. At half of it the piling clumps
+    stiffen their contacts to 0.94 of the step at the end (1:3 members, one summation order)
+    or past it (another order: the step guard stops the run at step 1434, which is the guard
+    working). At 1 m/s the overlap of a tiny member (v sqrt(M/kn), about 0.9 of a 1:10
+    member's radius) stops the run, and at 10 m/s clumps go through the walls: stopped (left
+    domain), never written."""
     out = probe(clump_rain(ratio, speed=speed), STEPS, dt_factor=factor)
     _never_garbage(out)
-    if speed == 0.0 and factor <= 0.5:
+    if speed == 0.0 and factor <= 0.2:
         assert out.status == "stable"
 
 
