@@ -43,7 +43,7 @@ def _rep_pair_forces(reps, particles, nb, physics, dt, update):
     pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia, clump, fixed = particles
     row_start, pair_j, tr_start, tr_pair, pair_bond, shear, rolling, pair_f, pair_t, pair_fn, \
         ref_pos = nb
-    law, wall_law, period, gravity, alpha, max_overlap = physics
+    law, wall_law, period, gravity, alpha, max_overlap = physics[:6]
     deep = 0
     for _ in range(reps):
         d, b = pair_forces(pos, vel, omega, radius, inv_mass, row_start, pair_j, shear, rolling,
@@ -64,7 +64,8 @@ def _rep_gather(reps, nb, force, torque):
 def _rep_finalize(reps, particles, physics, force, torque):
     pos, vel, omega, radius, mass, inertia, inv_mass, inv_inertia, clump, fixed = particles
     for _ in range(reps):
-        finalize_free(vel, omega, force, torque, mass, clump, fixed, physics[3], physics[4])
+        finalize_free(vel, omega, force, torque, mass, clump, fixed, physics[3], physics[4],
+                      pos, physics[6])
 
 
 @njit

@@ -25,12 +25,16 @@ def relative_tangential_velocity(dx, dy, rinv, rsqinv, vrx, vry, radi, radj, omi
 
 
 @njit(cache=True, error_model="numpy")
-def normal_force_over_r(dx, dy, r, rsqinv, radsum, vrx, vry, meff, kn, zeta):
-    """``ccel`` of LAMMPS: the normal force divided by the distance (force = d * ccel).
+def normal_force_over_r(dx, dy, r, rinv, rsqinv, radsum, vrx, vry, meff, kn, zeta):
+    """``ccel`` of LAMMPS: the normal force divided by the distance (force = d * ccel),
+    multiplied by ``rinv`` = 1 / r as LAMMPS does (no second division).
 
     With ``zeta`` None there is no dashpot; otherwise c = 2 zeta sqrt(kn meff).
     """
-    return kn * (radsum - r) / r - dashpot(zeta, kn, meff) * (vrx * dx + vry * dy) * rsqinv
+    ccel = kn * (radsum - r) * rinv
+    if zeta is None:
+        return ccel
+    return ccel - dashpot(zeta, kn, meff) * (vrx * dx + vry * dy) * rsqinv
 
 
 @njit(cache=True, error_model="numpy")
@@ -47,7 +51,8 @@ def coulomb_shear(dx, dy, rsqinv, vtrx, vtry, ks, fn_cap, shear, k, update, dt):
     if update:
         shear[k, 0] += vtrx * dt
         shear[k, 1] += vtry * dt
-    shrmag = np.sqrt(shear[k, 0] * shear[k, 0] + shear[k, 1] * shear[k, 1])
+    # LAMMPS takes |shear| here only to test it for zero
+    has_shear = shear[k, 0] != 0.0 or shear[k, 1] != 0.0
     if update:
         rsht = (shear[k, 0] * dx + shear[k, 1] * dy) * rsqinv
         shear[k, 0] -= rsht * dx
@@ -56,7 +61,7 @@ def coulomb_shear(dx, dy, rsqinv, vtrx, vtry, ks, fn_cap, shear, k, update, dt):
     fs2 = -ks * shear[k, 1]
     fs = np.sqrt(fs1 * fs1 + fs2 * fs2)
     if fs > fn_cap:
-        if shrmag != 0.0:
+        if has_shear:
             scale = fn_cap / fs
             shear[k, 0] *= scale
             shear[k, 1] *= scale

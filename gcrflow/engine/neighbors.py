@@ -19,11 +19,18 @@ def minimum_image(dx, dy, period):
     """Shortest periodic image of a separation; ``period`` is None or (Lx, Ly), 0 = not periodic."""
     if period is not None:
         lx, ly = period
-        if lx > 0.0:
-            dx -= lx * np.floor(dx / lx + 0.5)
-        if ly > 0.0:
-            dy -= ly * np.floor(dy / ly + 0.5)
+        dx = _nearest_image(dx, lx)
+        dy = _nearest_image(dy, ly)
     return dx, dy
+
+
+@njit(cache=True, error_model="numpy")
+def _nearest_image(d, length):
+    """``d - L round(d / L)``: two comparisons for a separation already within half a period
+    (every listed pair: the cutoff is below half the period), a division only across a side."""
+    if length > 0.0 and (d > 0.5 * length or d < -0.5 * length):
+        d -= length * np.floor(d / length + 0.5)
+    return d
 
 
 @njit(cache=True, error_model="numpy")

@@ -112,7 +112,7 @@ def pair_forces(
             rsqinv = rinv * rinv
             if radsum - r > max_overlap * min(radi, radj):
                 too_deep += 1
-            ccel = normal_force_over_r(dx, dy, r, rsqinv, radsum, vrx, vry, meff, kn, zeta)
+            ccel = normal_force_over_r(dx, dy, r, rinv, rsqinv, radsum, vrx, vry, meff, kn, zeta)
             fn = ccel * r
             fs1 = 0.0
             fs2 = 0.0

@@ -86,7 +86,7 @@ def wall_forces(
             vrx = vel[i, 0] - wall_vel[w, 0]
             vry = vel[i, 1] - wall_vel[w, 1]
             meff = 1.0 / inv_mass[i]
-            ccel = normal_force_over_r(dx, dy, r, rsqinv, radi, vrx, vry, meff, kn, zeta)
+            ccel = normal_force_over_r(dx, dy, r, rinv, rsqinv, radi, vrx, vry, meff, kn, zeta)
             fn = ccel * r
             fs1 = 0.0
             fs2 = 0.0

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from gcrflow.engine.neighbors import bin_particles, build_pairs, minimum_image, transpose_pairs
+from gcrflow.analysis.stress import minimum_image
+from gcrflow.engine.neighbors import bin_particles, build_pairs, transpose_pairs
 from gcrflow.engine.pair_forces import gather_forces, pair_forces
 from gcrflow.engine.state import Material, Scene
 
@@ -231,7 +232,7 @@ def _touching_pairs(pos, radius, box, period):
                                     2.0 * float(radius.max()), None, None)
     i = np.repeat(np.arange(n), np.diff(row_start))
     d = pos[i] - pos[pair_j]
-    dx, dy = minimum_image(d[:, 0].copy(), d[:, 1].copy(), period)
+    dx, dy = minimum_image(d[:, 0], d[:, 1], period)
     dist = np.hypot(dx, dy)
     touch = dist < radius[i] + radius[pair_j]
     i, j = i[touch], pair_j[touch]
