@@ -49,7 +49,7 @@ def _renumber(index: np.ndarray, new_of_old: np.ndarray) -> np.ndarray:
     return new_of_old[np.asarray(index, np.int64)].astype(np.int32)
 
 
-def permuted(scene: Scene, order: np.ndarray) -> Scene:
+def permuted(scene: Scene, order: np.ndarray, *, checked: bool = False) -> Scene:
     """``scene`` with its particles renumbered: new particle k is old particle ``order[k]``.
 
     Every per-particle array moves with its particle; bond ends and contact-history pairs are
@@ -58,7 +58,8 @@ def permuted(scene: Scene, order: np.ndarray) -> Scene:
     per-particle arrays move too and, if it belonged to ``scene``, it belongs to the result
     (its ``order`` is dropped: the caller says which order the new numbering is). Clump
     numbers, walls and everything per clump or per bond stay as they are. Exact: no value
-    other than a sign is recomputed."""
+    other than a sign is recomputed. ``checked``: the restart state, if any, is known to be
+    the scene's (its fingerprint is not hashed again)."""
     order = np.asarray(order, np.int64)
     new_of_old = inverse(order)
     out = dataclasses.replace(
@@ -84,7 +85,7 @@ def permuted(scene: Scene, order: np.ndarray) -> Scene:
         out.history = ContactHistory(i=_renumber(h.i, new_of_old), j=hj.astype(np.int32),
                                      shear=h.shear.copy(), rolling=h.rolling.copy())
     r = scene.restart
-    if r is not None and r.valid_for(scene):
+    if r is not None and (checked or r.valid_for(scene)):
         moved = {name: getattr(r, name)[order] for name in ("force", "torque", "clump_offset")
                  if getattr(r, name) is not None}
         out.restart = dataclasses.replace(r, order=None, **moved)
@@ -92,11 +93,12 @@ def permuted(scene: Scene, order: np.ndarray) -> Scene:
     return out
 
 
-def restart_order(scene: Scene) -> np.ndarray | None:
+def restart_order(scene: Scene, *, checked: bool = False) -> np.ndarray | None:
     """The particle order the run that produced ``scene`` ended in, if its restart state is
-    still the scene's (None otherwise: the next run sorts afresh)."""
+    still the scene's (None otherwise: the next run sorts afresh). ``checked``: as for
+    :func:`permuted`."""
     r = scene.restart
-    if r is None or r.order is None or not r.valid_for(scene):
+    if r is None or r.order is None or not (checked or r.valid_for(scene)):
         return None
     return np.asarray(r.order, np.int64)
 

@@ -7,6 +7,7 @@ advanced scene, the contact list, the Love-Weber stress and the wall forces, or 
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from dataclasses import dataclass
 
@@ -120,16 +121,17 @@ def _unwrap_members(pos: np.ndarray, clump: np.ndarray, period) -> None:
 
 
 def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
-            specialize: bool = True, damping_flow=None) -> _Prepared:
+            specialize: bool = True, damping_flow=None, *, checked: bool = False) -> _Prepared:
     """Copy the scene into loop arrays, choosing the physics it needs (None = compiled out).
-    ``damping_flow``: see :func:`run`.
+    ``damping_flow``: see :func:`run`. ``checked``: the scene's restart state, if any, is
+    known to be its own (``run`` checked it once), so its fingerprint is not hashed again.
 
     ``specialize=False`` compiles every feature in (idle where the scene does not use it):
     the baseline against which the specialised loop's savings are measured.
     """
     scene.validate()
     restart = scene.restart
-    if restart is not None and not restart.valid_for(scene):
+    if restart is not None and not checked and not restart.valid_for(scene):
         restart = None
     mat = scene.material
     n = scene.count
@@ -332,14 +334,15 @@ def sort_cell_size(scene: Scene) -> float:
     return neighbour_cell_size(scene.radius, scene.box, 0.0)
 
 
-def entry_order(scene: Scene, cell_sort_every: int = CELL_SORT_EVERY) -> np.ndarray | None:
+def entry_order(scene: Scene, cell_sort_every: int = CELL_SORT_EVERY, *,
+                checked: bool = False) -> np.ndarray | None:
     """The particle order a run of ``scene`` starts in (new particle k = scene particle
     order[k]): the order the run that produced the scene ended in, if its restart state is
     the scene's and this is not a renumbering step; else the scene sorted by cell. None with
-    ``cell_sort_every`` = 0 (the scene's own order)."""
+    ``cell_sort_every`` = 0 (the scene's own order). ``checked``: as for :func:`prepare`."""
     if cell_sort_every == 0:
         return None
-    kept = restart_order(scene)
+    kept = restart_order(scene, checked=checked)
     if kept is not None and scene.step % cell_sort_every != 0:
         return kept
     return cell_order(scene.pos, scene.box, sort_cell_size(scene))
@@ -409,9 +412,11 @@ def run(
         numba.set_num_threads(threads)
     try:
         scene.validate()
-        order = entry_order(scene, cell_sort_every)
-        inner = scene if order is None else permuted(scene, order)
-        prep = prepare(inner, skin, max_overlap, specialize, damping_flow)
+        if scene.restart is not None and not scene.restart.valid_for(scene):
+            scene = dataclasses.replace(scene, restart=None)  # stale: checked once, here
+        order = entry_order(scene, cell_sort_every, checked=True)
+        inner = scene if order is None else permuted(scene, order, checked=True)
+        prep = prepare(inner, skin, max_overlap, specialize, damping_flow, checked=True)
         zeta = scene.material.damping_ratio
         dt_c = _critical(prep, zeta)
         if dt is None:
@@ -439,8 +444,8 @@ def run(
             # renumber by cell again: the run goes on as a restart from this state would
             resort = cell_order(result.scene.pos, result.scene.box, sort_cell_size(scene),
                                 labels=order)
-            inner, order = permuted(result.scene, resort), order[resort]
-            prep = prepare(inner, skin, max_overlap, specialize, damping_flow)
+            inner, order = permuted(result.scene, resort, checked=True), order[resort]
+            prep = prepare(inner, skin, max_overlap, specialize, damping_flow, checked=True)
             lam = loop.critical_bound(prep.particles, prep.clumps, prep.walls, prep.bonds,
                                       prep.nb, prep.wnb, prep.springs, prep.geometry[1],
                                       prep.rotation)
@@ -480,8 +485,8 @@ def _advance(scene: Scene, prep: _Prepared, steps: int, dt_c: float, options: tu
         int(energy_every), float(energy_allowance),
     )
     if status != guards.OK:
-        detail, who = _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb, order), \
-            int(particle)
+        detail = _detail(status, value, dt, zeta, max_overlap, prep, nb, wnb, order)
+        who = int(particle)
         if order is not None and who >= 0:
             who = int(order[who])
         raise SimulationError(status, int(step), who, detail)
@@ -495,7 +500,7 @@ def _in_scene_numbering(result: RunResult, order: np.ndarray) -> RunResult:
     the scene's order[k]) in the scene's own numbering: the scene, its restart state (which
     keeps the order, so the next run continues in it) and the contact list, pair contacts
     listed i < j by (i, j), then wall contacts by (i, wall), as the loop lists them."""
-    scene = permuted(result.scene, inverse(order))
+    scene = permuted(result.scene, inverse(order), checked=True)
     if scene.restart is None:
         scene.restart = RestartState(fingerprint=state_fingerprint(scene))
     scene.restart.order = order.copy()
