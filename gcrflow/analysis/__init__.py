@@ -58,6 +58,7 @@ from .forces import (
 )
 from .stress import (
     PrincipalStress,
+    affine_stiffness,
     body_centres,
     body_stress,
     contact_forces,
@@ -85,6 +86,7 @@ __all__ = [
     "body_centres",
     "body_contact_counts",
     "body_ids",
+    "affine_stiffness",
     "body_stress",
     "broken_bonds",
     "contact_bodies",

@@ -31,6 +31,7 @@ from .coordination import _free_if_none, body_ids, contact_bodies
 from .fabric import _axial_deg
 
 __all__ = [
+    "affine_stiffness",
     "PrincipalStress",
     "minimum_image",
     "body_centres",
@@ -199,6 +200,45 @@ def love_weber_stress(
     f = np.stack([c.fx[use], c.fy[use]], axis=1)
     l_vec = np.stack([lx[use], ly[use]], axis=1)
     return f.T @ l_vec / float(area)
+
+
+def affine_stiffness(
+    x: np.ndarray,
+    y: np.ndarray,
+    contact_i: np.ndarray,
+    contact_j: np.ndarray,
+    fn: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    kn: float,
+    ks: float,
+    area: float,
+    *,
+    period: Period = None,
+) -> np.ndarray:
+    """Stress response of free disks to a homogeneous strain if every loaded pair contact
+    followed it (affine): ``K[a, b] = d sigma_aa / d eps_bb`` (Pa, 2x2, compression and
+    compressive strain positive), from the normal (kn) and tangential (ks) springs,
+
+        K_xx = (1/A) sum L^2 (kn nx^4 + ks nx^2 ny^2),  K_yy likewise with ny,
+        K_xy = (1/A) sum L^2 (kn - ks) nx^2 ny^2,
+
+    L the branch length. An upper bound of the real response: a packing relaxes
+    non-affinely, and sliding contacts carry no tangential increment. The isotropic part
+    ``(K_xx + 2 K_xy + K_yy) / 2 = kn sum L^2 / (2 A)`` is the response of the mean stress to
+    a homothetic radius growth of the same relative size."""
+    ci = np.asarray(contact_i)
+    cj = np.asarray(contact_j)
+    use = (cj >= 0) & (np.asarray(fn) > 0.0)
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    lx, ly = minimum_image(x[cj[use]] - x[ci[use]], y[cj[use]] - y[ci[use]], period)
+    l2 = lx**2 + ly**2
+    n2x, n2y = np.asarray(nx)[use] ** 2, np.asarray(ny)[use] ** 2
+    cross = float(np.sum(l2 * n2x * n2y))
+    kxx = kn * float(np.sum(l2 * n2x**2)) + ks * cross
+    kyy = kn * float(np.sum(l2 * n2y**2)) + ks * cross
+    kxy = (kn - ks) * cross
+    return np.array([[kxx, kxy], [kxy, kyy]]) / area
 
 
 def body_stress(

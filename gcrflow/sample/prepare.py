@@ -23,19 +23,24 @@
    within tolerance, and so on until the porosity ``1 - disk area / wall-enclosed area`` is at
    most ``prep.target_porosity``. Below ``prep.min_friction`` the target is out of reach
    (denser than frictionless disks pack): :class:`PrepareError` names the lowest porosity.
-4. Settling: the radii stop changing and the right and top walls become servo walls (PFC's
-   gain, ``prep.servo_alpha``) holding ``prep.stress`` each, the left and bottom walls fixed,
-   until both wall stresses are within ``prep.stress_tolerance`` of the target (so the stress
-   is isotropic: method.md asks |sxx - syy| / mean below 5 %) with the mean unbalanced force
-   below ``prep.unbalanced_tolerance``. A radius controller alone holds only the mean stress,
-   and a packing still creeping at low friction keeps it oscillating; the servo walls follow
-   the creep (the sample's ``width`` and ``height`` are the final wall positions). A large
-   packing (thousands of disks at kn / (p d) ~ 1e8) creeps under the servo walls without end:
-   it compacts, the walls follow, the stress far from them lags (6,831 disks: 880 / 900 Pa on
-   the servo walls, 130 / 230 Pa on the fixed ones, porosity 0.22 -> 0.206 in 2,000 chunks).
-   So the settling also ends after ``prep.settle_max_chunks`` chunks or once the porosity is
-   ``prep.settle_porosity_slack`` below the target; ``settle_converged`` says which.
-5. The test contact law (``contact.*``) is set on the sample.
+4. Settling: under the test contact law (``contact.*``; its friction, if lower than the one
+   reached, is not applied yet: that would compact the sample past the target) the packing
+   comes to rest, until both axes' wall stresses are within ``prep.stress_tolerance`` of
+   ``prep.stress``, and within half that of each other (the stress is isotropic: method.md asks
+   |sxx - syy| / mean below 5 %) with the mean unbalanced force below
+   ``prep.unbalanced_tolerance``. After each chunk a homothetic growth takes the mean stress
+   towards the target (proportional and integral), uniformly through the packing, and the right
+   and top walls take a share of the difference between the axes (:func:`_settle_control`),
+   each step sized by the packing's affine stiffness. Not a PFC servo: walls that close half
+   their force error per step let a large packing at kn / (p d) ~ 1e8 creep, and the stress
+   then lags in the bulk (31,594 disks at d = 0.8 mm after 50 chunks: 710-860 Pa on the two
+   servo walls, 110-230 Pa on the fixed ones, the porosity 1.1e-5 lower per chunk). Such a
+   packing creeps whatever holds it (at fixed walls its stress relaxes by 2-5 % per chunk, the
+   velocities zeroed each chunk or not), so the settling also ends after
+   ``prep.settle_max_chunks`` chunks or once the porosity is ``prep.settle_porosity_slack``
+   below the target; ``settle_converged`` says which; ``width`` and ``height`` are the walls'
+   final positions.
+5. The test contact law (``contact.*``, its friction included) is set on the sample.
 
 Output: the scene dataset (``scene_to_dataset`` with the last run's contacts) plus the
 attributes of ``shared/docs/datasets.md`` (``porosity``, ``coordination_number``, ...), a time
@@ -57,7 +62,7 @@ from gcrflow.engine import run
 from gcrflow.engine.state import Material, Scene, Walls
 from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.progress import Progress
-from gcrflow.lab.loading import drive_servo, specimen_box
+from gcrflow.lab.loading import specimen_box
 
 __all__ = ["PrepareError", "PrepareLoop", "prepare", "requested_diameters", "wall_stresses"]
 
@@ -185,10 +190,6 @@ def wall_stresses(result) -> np.ndarray:
 # the stage
 # --------------------------------------------------------------------------------------------
 
-#: the settling phase's servo walls (box walls: 0 bottom, 1 right, 2 top, 3 left)
-SETTLE_SERVO_WALLS = (1, 2)
-
-
 def _axis_stresses(sw: np.ndarray) -> tuple[float, float]:
     """(sxx, syy) from the 4 box walls' stresses: the mean of the left and right walls, and
     of the bottom and top."""
@@ -201,13 +202,52 @@ def _box_size(scene: Scene) -> tuple[float, float]:
     return right - left, top - bottom
 
 
-def _servo_settle(scene: Scene, result, stress: float, *, dt: float, alpha: float,
-                  vmax: float) -> None:
-    """Drive the right and top walls by the engine's servo to ``stress`` (Pa) during the
-    next chunk, with PFC's gain from each wall's current contacts."""
-    length = np.hypot(*(scene.walls.p1 - scene.walls.p0).T)
-    for w in SETTLE_SERVO_WALLS:
-        drive_servo(scene, result, w, stress * length[w], dt=dt, alpha=alpha, vmax=vmax)
+#: the settling controller: the share of the mean stress error a radius step takes, sized by
+#: the affine stiffness (an upper bound of the response, so a full step undershoots); the
+#: share of that error added to its integral term each chunk; the share of the difference
+#: between the axes the walls take per chunk. Measured on the default specimen at d = 0.8 mm
+#: (31,594 disks) and on 225 disks: walls stepped by the full affine estimate ran off on the
+#: large one (a wall lost contact, the other reached 25 kPa, the run stopped on an overlap
+#: after 20 chunks), 0.5 held; an integral share of 0.5 oscillated on the small one
+SETTLE_GAIN = 1.0
+#: the settling ends with the axes' wall stresses within this share of prep.stress_tolerance
+#: of each other: the Love-Weber stress inside differs from the walls' by up to about 1 % at
+#: the end (1,100 disks: walls 4.7 % apart, Love-Weber 5.4 %), and method.md's 5 % is on both
+ISOTROPY_SHARE = 0.5
+SETTLE_INTEGRAL = 0.1
+SETTLE_WALL_GAIN = 0.3
+#: the walls the settling moves (box walls: 0 bottom, 1 right, 2 top, 3 left)
+SETTLE_WALLS = (1, 2)
+
+
+def _settle_control(result, stress: float, st: PrepareLoop, *, cap: float,
+                    duration: float) -> tuple[float, float, float]:
+    """The next settling chunk's homothetic radius growth and right and top wall speeds (m/s)
+    towards ``stress`` (Pa) on both axes. The growth takes the mean, proportional and
+    integral (a creeping packing keeps a proportional controller off by its creep over the
+    gain; ``st.settle_bias`` holds the integral): it acts through the whole packing at once.
+    The walls take the difference between the axes, gently: a wall moved to hold a stress
+    loads the layers next to it first, and a PFC servo lets a large packing at kn / (p d)
+    ~ 1e8 creep with the stress lagging in the bulk. Each step is sized by the packing's
+    :func:`~gcrflow.analysis.affine_stiffness` and capped at ``cap`` of the specimen per chunk
+    of ``duration`` (s)."""
+    from gcrflow.analysis import affine_stiffness
+
+    scene, c = result.scene, result.contacts
+    width, height = _box_size(scene)
+    k = affine_stiffness(scene.pos[:, 0], scene.pos[:, 1], c.i, c.j, c.fn, c.nx, c.ny,
+                         scene.material.kn, scene.material.ks, width * height)
+    error = stress - np.array(_axis_stresses(wall_stresses(result)))
+    st.settle_bias += SETTLE_INTEGRAL * float(error.mean())
+    k_mean = 0.5 * (k[0, 0] + 2.0 * k[0, 1] + k[1, 1])  # = kn sum L^2 / (2 A)
+    if k_mean <= 0.0:  # nothing loaded: grow at the cap towards a jam
+        return (cap if error.mean() > 0.0 else 0.0), 0.0, 0.0
+    growth = float(np.clip((SETTLE_GAIN * error.mean() + st.settle_bias) / k_mean, -cap, cap))
+    half = 0.0  # half the difference of the axes' compressive strains asked of the walls
+    if np.linalg.det(k) > 0.0:
+        strain = np.linalg.solve(k, SETTLE_WALL_GAIN * (error - error.mean()))
+        half = float(np.clip(0.5 * (strain[0] - strain[1]), -cap, cap))
+    return growth, -half * width / duration, half * height / duration
 
 
 def _state_attrs(result, width: float, height: float) -> dict:
@@ -245,7 +285,7 @@ class PrepareLoop:
     cycle: int = 0  # cycles done
     steps: int = 0  # engine steps done
     phase: str = "grow"  # "grow" (radius expansion), "friction" (friction decrease) or
-    # "settle" (radii fixed, servo walls)
+    # "settle" (the test contact law, the radii holding the stress)
     relax: int = 0  # chunks run in the current friction step, or in the settling phase
     lowest: float = 1.0  # lowest porosity reached
     jammed: bool = False  # the stress has reached the target once: growth by the controller
@@ -259,6 +299,7 @@ class PrepareLoop:
     porosity: float = math.nan  # of the last cycle
     settled: bool = False  # the settling phase ended in equilibrium at the stress
     stress: float = math.nan  # of the last cycle, Pa
+    settle_bias: float = 0.0  # the settling controller's integral term, Pa
 
 
 def prepare(config: dict, *, command: str | None = None, sources=(),
@@ -280,7 +321,6 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
     target_stress = float(p["stress"])
     target_porosity = float(p["target_porosity"])
     tol = float(p["stress_tolerance"])
-    servo_alpha = float(p["servo_alpha"])
     settle_max, settle_slack = int(p["settle_max_chunks"]), float(p["settle_porosity_slack"])
     kn = float(c["kn"])
     cap, gain = float(p["growth_rate"]), float(p["gain"])
@@ -352,26 +392,36 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         elif st.phase == "friction":
             st.relax += 1
         if st.phase == "friction" and porosity <= target_porosity:
-            # settle: radii fixed, servo walls; the box gets a margin, as the walls move
+            # settle under the test contact law, but not at a lower friction than reached
+            # (that would compact the sample past the target); the box gets a margin, as
+            # two walls move
             st.phase, st.relax = "settle", 0
             margin = 2.0 * float(scene.radius.max())
             scene.box = (-margin, width + margin, -margin, height + margin)
+            scene.material = replace(
+                scene.material, friction=max(st.friction, float(c["friction"])),
+                local_damping=float(c["local_damping"]),
+                damping_ratio=float(c["damping_ratio"]),
+                rolling_friction=float(c["rolling_friction"]))
         if st.phase == "settle":
             # done only in quasi-static equilibrium with both axes at the stress: a stress read
             # in a transient (a packing still rearranging) is lost on relaxation
+            axes = _axis_stresses(sw)
             st.settled = (unbalanced <= unbalanced_tol
                           and all(abs(s_axis - target_stress) <= tol * target_stress
-                                  for s_axis in _axis_stresses(sw)))
-            # ... or given up: a large packing at this stress creeps under the servo walls
-            # (it compacts, the stress lagging in the bulk), so the settling is bounded in
-            # chunks and in porosity, which the size sweeps need equal across sizes
+                                  for s_axis in axes)
+                          and abs(axes[0] - axes[1]) <= ISOTROPY_SHARE * tol * 0.5
+                          * (axes[0] + axes[1]))
+            # ... or given up: a large packing at this stress creeps without end, so the
+            # settling is bounded in chunks and in porosity, which the size sweeps need equal
             done = (st.settled or st.relax >= settle_max
                     or porosity < target_porosity - settle_slack)
             if not done:
-                st.relax += 1  # one more chunk with the servo walls
-                dt = float(result.dt)
-                _servo_settle(scene, result, target_stress, dt=dt, alpha=servo_alpha,
-                              vmax=cap * min(width, height) / (chunk * dt))
+                st.relax += 1  # one more chunk, the radii holding the stress
+                growth, vx, vy = _settle_control(result, target_stress, st, cap=cap,
+                                                 duration=chunk * float(result.dt))
+                scene.walls.vel[SETTLE_WALLS[0]] = (vx, 0.0)
+                scene.walls.vel[SETTLE_WALLS[1]] = (0.0, vy)
         elif st.phase == "friction" and (at_stress or st.relax >= int(p["relax_chunks"])):
             # next friction step
             st.friction *= float(p["friction_factor"])
@@ -383,7 +433,8 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                     f"= {p['min_friction']:g}); frictionless disks pack no denser")
             scene.material = replace(scene.material, friction=st.friction)
             st.relax = 0
-        growth = 0.0
+        if st.phase != "settle" or done:
+            growth = 0.0
         if not done and st.phase != "settle":
             # proportional control on the jammed response ds = 2 kn g (2D) ...
             growth = gain * (target_stress - stress) / (2.0 * kn)
@@ -402,6 +453,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             else:
                 st.boost = 0.0
             growth = float(np.clip(growth, -cap, gas_cap if not st.jammed else cap))
+        if growth:
             scene.radius = scene.radius * (1.0 + growth)
             st.scale *= 1.0 + growth
         for key, value in (("porosity", porosity), ("stress", stress), ("friction", st.friction),
@@ -437,11 +489,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                     target_porosity, settle_slack, settle_max,
                     ", ".join(f"{v:.4g}" for v in wall_stresses(result)))
     final_friction = st.friction
-    # the sample's box is what its walls enclose, the walls plain again
-    scene.walls.servo[:] = 0
-    scene.walls.servo_force[:] = 0.0
-    scene.walls.servo_gain[:] = 0.0
-    scene.walls.servo_vmax[:] = 0.0
+    # the sample's box is what its walls enclose, the walls at rest
     scene.walls.vel[:] = 0.0
     width, height = _box_size(scene)
     if scene.box != (0.0, width, 0.0, height):  # the settling margin off: the contacts and

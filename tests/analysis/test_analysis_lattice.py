@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from gcrflow.analysis import (
+    affine_stiffness,
     coordination_number,
     fabric_anisotropy_bins,
     fabric_anisotropy_tensor,
@@ -110,3 +111,38 @@ def test_walled_square_block_stress_equals_wall_pressure(with_points):
     clump = np.full(n * n, -1)
     assert coordination_number(ci, cj, clump) == pytest.approx(2 * 2 * n * (n - 1) / n**2)
     assert coordination_number(ci, cj, clump, include_walls=True) == pytest.approx(4.0)
+
+
+def test_affine_stiffness_of_the_square_lattice(square_lattice):
+    """Normals along x and y: a strain along x loads only the x contacts, by kn eps d each,
+    so d sigma_xx / d eps_xx = kn d^2 / d^2 = kn (one x contact per disk, A = N d^2) and
+    nothing couples the axes."""
+    s = square_lattice(6, D, P * D)
+    k = affine_stiffness(s["x"], s["y"], s["contact_i"], s["contact_j"], s["fn"], s["nx"],
+                         s["ny"], 1.0e8, 5.0e7, s["area"], period=s["period"])
+    np.testing.assert_allclose(k, 1.0e8 * np.eye(2), rtol=1e-12, atol=1e-6)
+
+
+def test_affine_stiffness_sums_the_contact_law_over_an_affine_strain():
+    """Against the definition: each contact's relative displacement E l under a small
+    compressive strain E = -diag(ex, ey), split into normal (kn) and tangential (ks) force
+    increments, summed into the Love-Weber stress (1/A) sum dF l."""
+    rng = np.random.default_rng(5)
+    m, area, kn, ks = 400, 0.01, 1.0e8, 3.0e7
+    theta = rng.uniform(0.0, 2.0 * np.pi, m)
+    length = rng.uniform(1e-3, 2e-3, m)
+    nx, ny = np.cos(theta), np.sin(theta)
+    x = np.zeros(2 * m)
+    y = np.zeros(2 * m)
+    x[1::2], y[1::2] = length * nx, length * ny  # pair k: disk 2k at 0, 2k+1 along n
+    ci, cj = np.arange(0, 2 * m, 2), np.arange(1, 2 * m, 2)
+    k = affine_stiffness(x, y, ci, cj, np.ones(m), nx, ny, kn, ks, area)
+    for ex, ey in ((1e-6, 0.0), (0.0, 1e-6), (2e-6, -1e-6)):
+        du = -np.stack([ex * length * nx, ey * length * ny], axis=1)  # E l, E = -diag
+        n = np.stack([nx, ny], axis=1)
+        t = np.stack([-ny, nx], axis=1)
+        dfn = -kn * np.sum(du * n, axis=1)  # repulsion grows as j approaches i
+        dft = -ks * np.sum(du * t, axis=1)  # the shear spring opposes the slip of j
+        df = dfn[:, None] * n + dft[:, None] * t  # force of i on j
+        dsigma = np.einsum("ca,cb->ab", df, length[:, None] * n) / area  # compression +
+        np.testing.assert_allclose([dsigma[0, 0], dsigma[1, 1]], k @ [ex, ey], rtol=1e-12)

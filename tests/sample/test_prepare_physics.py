@@ -26,10 +26,14 @@ def _jammed(friction: float) -> dict:
         f"sample.width={WIDTH}", f"sample.height={WIDTH}", f"sample.base_diameter={D}",
         "sample.distribution=bidisperse", "sample.size_ratio=1.4",
         f"prep.initial_friction={friction}",
-        # above any jammed porosity: expansion alone, no friction steps; the slack lets the
-        # settling run on to equilibrium (isostaticity is a property of a packing at rest:
-        # the state at the first jam, still moving, measured Z 3.6 to 3.9 as rounding went)
+        f"contact.friction={friction}",  # the settling runs at the test friction
+        # above any jammed porosity: expansion alone, no friction steps; the slack and the
+        # bound let the settling run on to equilibrium (isostaticity is a property of a
+        # packing at rest: the state at the first jam, still moving, measured Z 3.6 to 3.9 as
+        # rounding went). Frictionless disks jam first at porosity 0.192 here and creep on to
+        # 0.183 under the settling's 1 kPa: at rest after 536 chunks (299 with friction 0.5)
         "prep.target_porosity=0.25", "prep.settle_porosity_slack=0.1",
+        "prep.settle_max_chunks=1500",
     ])
     return prepare(config)
 
