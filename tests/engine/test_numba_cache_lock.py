@@ -30,8 +30,11 @@ WORKER = textwrap.dedent(
     from numba.core import caching
     load_index = caching.IndexDataCacheFile._load_index
     def slow_load_index(self):
+        began = time.time()
         index = load_index(self)
         time.sleep(0.5)
+        with open(f"window{which}", "a") as f:  # when this read-pick-write window was open
+            f.write(f"{began} {time.time()}\\n")
         return index
     caching.IndexDataCacheFile._load_index = slow_load_index
     if locked:
@@ -75,6 +78,20 @@ def _cache_hits_after_concurrent_fill(tmp_path, mode: str) -> int:
     return int(check.stdout.split()[-1])
 
 
+def _windows_overlapped(tmp_path) -> bool:
+    """Whether the two workers' slowed index reads overlapped in time (a loaded machine can
+    start or compile one so late that they do not, and then nothing races)."""
+    spans = []
+    for which in (0, 1):
+        path = tmp_path / f"window{which}"
+        if not path.exists():
+            return False
+        # the last read of each is the one its cache write made (the first, its lookup)
+        spans.append(tuple(map(float, path.read_text().split("\n")[-2].split())))
+    (a0, a1), (b0, b1) = spans
+    return a0 < b1 and b0 < a1
+
+
 def test_locked_cache_keeps_both_concurrent_specialisations(tmp_path):
     assert _cache_hits_after_concurrent_fill(tmp_path, "lock") == 2
 
@@ -83,6 +100,8 @@ def test_unlocked_numba_cache_loses_an_entry_under_the_same_overlap(tmp_path):
     """The control: without the lock the same overlap drops a specialisation, so the test
     above does test the lock. If this starts passing, Numba has fixed its cache upstream."""
     hits = _cache_hits_after_concurrent_fill(tmp_path, "nolock")
+    if hits == 2 and not _windows_overlapped(tmp_path):
+        pytest.skip("the two workers' cache writes did not overlap (a loaded machine): no race")
     if hits == 2:
         pytest.fail("unlocked Numba kept both entries: the upstream race may be fixed")
     assert hits == 1
