@@ -210,20 +210,21 @@ def _box_size(scene: Scene) -> tuple[float, float]:
 #: large one (a wall lost contact, the other reached 25 kPa, the run stopped on an overlap
 #: after 20 chunks), 0.5 held; an integral share of 0.5 oscillated on the small one
 SETTLE_GAIN = 1.0
-#: the settling ends with the axes' wall stresses within this share of prep.stress_tolerance
-#: of each other: the Love-Weber stress inside differs from the walls' by up to about 1 % at
-#: the end (1,100 disks: walls 4.7 % apart, Love-Weber 5.4 %), and method.md's 5 % is on both
-ISOTROPY_SHARE = 0.5
 SETTLE_INTEGRAL = 0.1
 SETTLE_WALL_GAIN = 0.3
 #: the walls the settling moves (box walls: 0 bottom, 1 right, 2 top, 3 left)
 SETTLE_WALLS = (1, 2)
+#: the settling ends with the axes' wall stresses within this share of prep.stress_tolerance
+#: of each other: the Love-Weber stress inside differs from the walls' by up to about 1 % at
+#: the end (1,100 disks: walls 4.7 % apart, Love-Weber 5.4 %), and method.md's 5 % is on both
+ISOTROPY_SHARE = 0.5
 
 
-def _settle_control(result, stress: float, st: PrepareLoop, *, cap: float,
-                    duration: float) -> tuple[float, float, float]:
+def _settle_control(result, axes: tuple[float, float], stress: float, st: PrepareLoop, *,
+                    cap: float, duration: float) -> tuple[float, float, float]:
     """The next settling chunk's homothetic radius growth and right and top wall speeds (m/s)
-    towards ``stress`` (Pa) on both axes. The growth takes the mean, proportional and
+    that take the axes' wall stresses ``axes`` (Pa, :func:`_axis_stresses` of ``result``)
+    towards ``stress`` (Pa). The growth takes the mean, proportional and
     integral (a creeping packing keeps a proportional controller off by its creep over the
     gain; ``st.settle_bias`` holds the integral): it acts through the whole packing at once.
     The walls take the difference between the axes, gently: a wall moved to hold a stress
@@ -237,15 +238,16 @@ def _settle_control(result, stress: float, st: PrepareLoop, *, cap: float,
     width, height = _box_size(scene)
     k = affine_stiffness(scene.pos[:, 0], scene.pos[:, 1], c.i, c.j, c.fn, c.nx, c.ny,
                          scene.material.kn, scene.material.ks, width * height)
-    error = stress - np.array(_axis_stresses(wall_stresses(result)))
-    st.settle_bias += SETTLE_INTEGRAL * float(error.mean())
+    error = stress - np.array(axes)
+    mean_error = float(error.mean())
+    st.settle_bias += SETTLE_INTEGRAL * mean_error
     k_mean = 0.5 * (k[0, 0] + 2.0 * k[0, 1] + k[1, 1])  # = kn sum L^2 / (2 A)
     if k_mean <= 0.0:  # nothing loaded: grow at the cap towards a jam
-        return (cap if error.mean() > 0.0 else 0.0), 0.0, 0.0
-    growth = float(np.clip((SETTLE_GAIN * error.mean() + st.settle_bias) / k_mean, -cap, cap))
+        return (cap if mean_error > 0.0 else 0.0), 0.0, 0.0
+    growth = float(np.clip((SETTLE_GAIN * mean_error + st.settle_bias) / k_mean, -cap, cap))
     half = 0.0  # half the difference of the axes' compressive strains asked of the walls
     if np.linalg.det(k) > 0.0:
-        strain = np.linalg.solve(k, SETTLE_WALL_GAIN * (error - error.mean()))
+        strain = np.linalg.solve(k, SETTLE_WALL_GAIN * (error - mean_error))
         half = float(np.clip(0.5 * (strain[0] - strain[1]), -cap, cap))
     return growth, -half * width / duration, half * height / duration
 
@@ -387,6 +389,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         st.lowest = min(st.lowest, porosity)
         at_stress = abs(stress - target_stress) <= tol * target_stress
         done = False
+        growth = 0.0  # relative radius change after this cycle
         if st.phase == "grow" and at_stress:
             st.phase, st.relax = "friction", 0
         elif st.phase == "friction":
@@ -418,7 +421,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                     or porosity < target_porosity - settle_slack)
             if not done:
                 st.relax += 1  # one more chunk, the radii holding the stress
-                growth, vx, vy = _settle_control(result, target_stress, st, cap=cap,
+                growth, vx, vy = _settle_control(result, axes, target_stress, st, cap=cap,
                                                  duration=chunk * float(result.dt))
                 scene.walls.vel[SETTLE_WALLS[0]] = (vx, 0.0)
                 scene.walls.vel[SETTLE_WALLS[1]] = (0.0, vy)
@@ -433,8 +436,6 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                     f"= {p['min_friction']:g}); frictionless disks pack no denser")
             scene.material = replace(scene.material, friction=st.friction)
             st.relax = 0
-        if st.phase != "settle" or done:
-            growth = 0.0
         if not done and st.phase != "settle":
             # proportional control on the jammed response ds = 2 kn g (2D) ...
             growth = gain * (target_stress - stress) / (2.0 * kn)
