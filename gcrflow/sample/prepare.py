@@ -10,13 +10,20 @@
    one common factor to ``prep.initial_fraction`` of that area fraction and placed at random
    without overlap (random sequential addition, largest first).
 2. Cycles ("chunks") of ``prep.chunk_steps`` engine steps with local damping
-   ``prep.local_damping``. After each chunk (velocities set to zero first while growing, when
-   ``prep.quench``) every radius is multiplied by the same factor ``1 + g``, driven by the
-   wall stress ``s`` (mean over the 4 walls of the normal force over the wall length) towards
-   ``prep.stress``: ``g = gain (target - s) / (2 kn)`` (the response of a
-   2D jammed packing is about ``ds = 2 kn g``), capped at ``+- prep.growth_rate``; while the
-   packing is loose (``s`` below the target) the growth is at least
-   ``growth_rate (1 - s / target)`` so that the gas phase does not take forever.
+   ``prep.local_damping``. After each chunk every radius is multiplied by the same factor
+   ``1 + g`` (homothetic growth: the size distribution stays the requested one), driven by
+   the wall stress ``s`` (mean over the 4 walls of the normal force over the wall length)
+   towards ``prep.stress``. Until the packing first jams (``s`` reaches the target) the
+   velocities are set to zero after each chunk (``prep.quench``) and the radii grow by
+   ``prep.gas_growth_rate`` up to the area fraction ``prep.gas_fraction``, then by
+   ``prep.growth_rate (1 - s / target)``. Once jammed, ``g = (gain (target - s) + I) / K``
+   (:func:`_growth_control`): ``gain`` is ``prep.gain``, ``I`` an integral term (a packing
+   at kn / (p d) ~ 1e8 creeps under a held stress), ``K`` the packing's response to a
+   homothetic growth from its loaded contacts (:func:`_packing_stiffness`), capped at
+   ``prep.growth_rate``; after a collapse (``s`` below a tenth of the target) the step
+   doubles each chunk until the packing re-jams. Before 2026-12-21 the step was sized by
+   ``2 kn`` and doubled while ``s`` was below the tolerance band: the stress then swung
+   between ~1 Pa and 2-5 kPa from chunk to chunk, and no friction step ended at the stress.
 3. Once the stress is within ``prep.stress_tolerance``, friction steps: the inter-particle
    friction is multiplied by ``prep.friction_factor``, the sample relaxes (at most
    ``prep.relax_chunks`` chunks, the radii still holding the stress) until the stress is back
@@ -29,9 +36,10 @@
    ``prep.stress``, and within half that of each other (the stress is isotropic: method.md asks
    |sxx - syy| / mean below 5 %) with the mean unbalanced force below
    ``prep.unbalanced_tolerance``. After each chunk a homothetic growth takes the mean stress
-   towards the target (proportional and integral), uniformly through the packing, and the right
-   and top walls take a share of the difference between the axes (:func:`_settle_control`),
-   each step sized by the packing's affine stiffness. Not a PFC servo: walls that close half
+   towards the target (:func:`_growth_control`, its integral restarted), uniformly through the
+   packing, and the right and top walls take the difference between the axes, proportional
+   and integral too (:func:`_settle_control`), each step sized by the packing's affine
+   stiffness. Not a PFC servo: walls that close half
    their force error per step let a large packing at kn / (p d) ~ 1e8 creep, and the stress
    then lags in the bulk (31,594 disks at d = 0.8 mm after 50 chunks: 710-860 Pa on the two
    servo walls, 110-230 Pa on the fixed ones, the porosity 1.1e-5 lower per chunk). Such a
@@ -202,16 +210,31 @@ def _box_size(scene: Scene) -> tuple[float, float]:
     return right - left, top - bottom
 
 
-#: the settling controller: the share of the mean stress error a radius step takes, sized by
-#: the affine stiffness (an upper bound of the response, so a full step undershoots); the
-#: share of that error added to its integral term each chunk; the share of the difference
-#: between the axes the walls take per chunk. Measured on the default specimen at d = 0.8 mm
-#: (31,594 disks) and on 225 disks: walls stepped by the full affine estimate ran off on the
-#: large one (a wall lost contact, the other reached 25 kPa, the run stopped on an overlap
-#: after 20 chunks), 0.5 held; an integral share of 0.5 oscillated on the small one
-SETTLE_GAIN = 1.0
-SETTLE_INTEGRAL = 0.1
+#: the radius controller once the packing has jammed: the share of the mean stress error
+#: added to its integral term each chunk (its proportional share is prep.gain). The steps are
+#: sized by the affine stiffness, an upper bound of the response, so they undershoot, and a
+#: packing at kn / (p d) ~ 1e8 creeps under a held stress: without the integral the stress
+#: stays at about 600 Pa for 1 kPa (7,899 disks at d = 1.6 mm), with 0.1 and 0.2 it holds
+#: it (0.2 reached the target porosity in 243 cycles, 0.1 in 256); an integral share of 0.5
+#: oscillated in the settling of 225 disks
+GROWTH_INTEGRAL = 0.2
+#: below this share of prep.stress the jammed packing has collapsed (a rearrangement): the
+#: stiffness of its few loaded contacts says nothing of the growth that re-jams it, so the
+#: growth doubles each chunk from the stiffness-based step instead, and the integral restarts
+UNJAMMED_SHARE = 0.1
+#: the integral terms stay within this many times prep.stress: holding the creep of the
+#: friction phase took about 5 (7,899 disks: growth ~5e-5 per chunk on a response ~kn), and
+#: a bound of 1 left the stress at ~600 Pa; unbounded, a 31 kPa jam overshoot of 225 disks
+#: wound it to -6 kPa, which then shrank the collapsed packing for hundreds of chunks
+INTEGRAL_LIMIT = 10.0
+#: the settling's walls: the share of the difference between the axes they take per chunk,
+#: proportional and added to an integral term (the same creep). Measured on the default
+#: specimen at d = 0.8 mm (31,594 disks) and on 225 disks: walls stepped by the full affine
+#: estimate ran off on the large one (a wall lost contact, the other reached 25 kPa, the run
+#: stopped on an overlap after 20 chunks), 0.5 held; without the integral 225 disks needed
+#: 384, 400 (the bound) and 17 chunks for three seeds, with 0.1 32, 59 and 10
 SETTLE_WALL_GAIN = 0.3
+SETTLE_WALL_INTEGRAL = 0.1
 #: the walls the settling moves (box walls: 0 bottom, 1 right, 2 top, 3 left)
 SETTLE_WALLS = (1, 2)
 #: the settling ends with the axes' wall stresses within this share of prep.stress_tolerance
@@ -220,35 +243,93 @@ SETTLE_WALLS = (1, 2)
 ISOTROPY_SHARE = 0.5
 
 
-def _settle_control(result, axes: tuple[float, float], stress: float, st: PrepareLoop, *,
-                    cap: float, duration: float) -> tuple[float, float, float]:
-    """The next settling chunk's homothetic radius growth and right and top wall speeds (m/s)
-    that take the axes' wall stresses ``axes`` (Pa, :func:`_axis_stresses` of ``result``)
-    towards ``stress`` (Pa). The growth takes the mean, proportional and
-    integral (a creeping packing keeps a proportional controller off by its creep over the
-    gain; ``st.settle_bias`` holds the integral): it acts through the whole packing at once.
-    The walls take the difference between the axes, gently: a wall moved to hold a stress
-    loads the layers next to it first, and a PFC servo lets a large packing at kn / (p d)
-    ~ 1e8 creep with the stress lagging in the bulk. Each step is sized by the packing's
-    :func:`~gcrflow.analysis.affine_stiffness` and capped at ``cap`` of the specimen per chunk
-    of ``duration`` (s)."""
+def _packing_stiffness(result) -> tuple[np.ndarray, float]:
+    """The packing's :func:`~gcrflow.analysis.affine_stiffness` (Pa, 2 x 2) over the box the
+    walls enclose, and its response to a homothetic growth (Pa per unit growth: kn sum L^2 /
+    (2 A) over the loaded contacts)."""
     from gcrflow.analysis import affine_stiffness
 
     scene, c = result.scene, result.contacts
     width, height = _box_size(scene)
     k = affine_stiffness(scene.pos[:, 0], scene.pos[:, 1], c.i, c.j, c.fn, c.nx, c.ny,
                          scene.material.kn, scene.material.ks, width * height)
-    error = stress - np.array(axes)
-    mean_error = float(error.mean())
-    st.settle_bias += SETTLE_INTEGRAL * mean_error
-    k_mean = 0.5 * (k[0, 0] + 2.0 * k[0, 1] + k[1, 1])  # = kn sum L^2 / (2 A)
-    if k_mean <= 0.0:  # nothing loaded: grow at the cap towards a jam
-        return (cap if mean_error > 0.0 else 0.0), 0.0, 0.0
-    growth = float(np.clip((SETTLE_GAIN * mean_error + st.settle_bias) / k_mean, -cap, cap))
-    half = 0.0  # half the difference of the axes' compressive strains asked of the walls
-    if np.linalg.det(k) > 0.0:
-        strain = np.linalg.solve(k, SETTLE_WALL_GAIN * (error - mean_error))
-        half = float(np.clip(0.5 * (strain[0] - strain[1]), -cap, cap))
+    return k, 0.5 * float(k[0, 0] + 2.0 * k[0, 1] + k[1, 1])
+
+
+def _integrate(bias: float, error: float, share: float, limit: float, step: float,
+               cap: float) -> float:
+    """The integral term ``bias`` (Pa) after adding ``share`` of ``error``, bounded by
+    ``+- limit``, unless the controller's ``step`` is at its ``cap`` with the error pushing
+    it further (no wind-up there; an error the other way still unwinds it)."""
+    if abs(step) > cap and (step > 0.0) == (error > 0.0):
+        return bias
+    return float(np.clip(bias + share * error, -limit, limit))
+
+
+def _growth_control(k_growth: float, error: float, st: PrepareLoop, *, gain: float,
+                    cap: float, limit: float) -> float:
+    """The homothetic radius growth that takes the mean stress of a jammed packing towards
+    its target, ``error`` (Pa) away: proportional (``gain``) and integral
+    (:data:`GROWTH_INTEGRAL`, held in ``st.growth_bias``, within ``+- limit`` Pa: a creeping
+    packing keeps a proportional controller off by its creep over the gain), sized by the
+    packing's response ``k_growth`` (:func:`_packing_stiffness`) and capped at ``cap``. It
+    acts through the whole packing at once."""
+    if k_growth <= 0.0:  # nothing loaded: grow at the cap towards a jam
+        return cap if error > 0.0 else 0.0
+    growth = (gain * error + st.growth_bias + GROWTH_INTEGRAL * error) / k_growth
+    st.growth_bias = _integrate(st.growth_bias, error, GROWTH_INTEGRAL, limit, growth, cap)
+    return float(np.clip(growth, -cap, cap))
+
+
+def _jammed_growth(k_growth: float, stress: float, target: float, st: PrepareLoop, *,
+                   gain: float, cap: float) -> float:
+    """The radius growth after a chunk of a packing that has jammed once, at mean wall stress
+    ``stress`` (Pa) for ``target``: :func:`_growth_control` (its integral within
+    :data:`INTEGRAL_LIMIT` times the target), unless the stress has collapsed below
+    :data:`UNJAMMED_SHARE` of the target (the packing rearranged): then the integral restarts
+    and the step doubles each chunk, from the one that would reload the packing as stiff as
+    it last was (its few loaded contacts now would ask far more: 225 disks jumped to 31 kPa
+    on such a step), so it re-jams in a few chunks with an overshoot of at most about twice
+    the step it needed."""
+    error = target - stress
+    if stress < UNJAMMED_SHARE * target or k_growth <= 0.0:
+        stiffness = st.jammed_stiffness if st.jammed_stiffness > 0.0 else k_growth
+        first = error / stiffness if stiffness > 0.0 else cap
+        st.boost = min(max(2.0 * st.boost, first), cap)
+        st.growth_bias = 0.0
+        return st.boost
+    st.boost = 0.0
+    st.jammed_stiffness = k_growth
+    return _growth_control(k_growth, error, st, gain=gain, cap=cap,
+                           limit=INTEGRAL_LIMIT * target)
+
+
+def _settle_control(result, axes: tuple[float, float], stress: float, st: PrepareLoop, *,
+                    gain: float, cap: float, duration: float) -> tuple[float, float, float]:
+    """The next settling chunk's homothetic radius growth and right and top wall speeds (m/s)
+    that take the axes' wall stresses ``axes`` (Pa, :func:`_axis_stresses` of ``result``)
+    towards ``stress`` (Pa). The growth takes the mean (:func:`_jammed_growth`). The walls
+    take the difference between the axes, proportional and integral (``st.settle_shear_bias``,
+    bounded the same way), gently: a wall moved to hold a stress loads the layers next to it
+    first, and a PFC servo lets a large packing at kn / (p d) ~ 1e8 creep with the stress
+    lagging in the bulk. Each step is sized by the packing's affine stiffness and capped at
+    ``cap`` of the specimen per chunk of ``duration`` (s); the walls stay while the packing
+    has collapsed."""
+    scene = result.scene
+    width, height = _box_size(scene)
+    k, k_growth = _packing_stiffness(result)
+    growth = _jammed_growth(k_growth, 0.5 * (axes[0] + axes[1]), stress, st, gain=gain,
+                            cap=cap)
+    if st.boost > 0.0 or np.linalg.det(k) <= 0.0:
+        return growth, 0.0, 0.0
+    shear_error = 0.5 * float(axes[1] - axes[0])  # half the change of sx - sy asked
+    shear = SETTLE_WALL_GAIN * shear_error + st.settle_shear_bias \
+        + SETTLE_WALL_INTEGRAL * shear_error
+    strain = np.linalg.solve(k, np.array([shear, -shear]))
+    half = 0.5 * float(strain[0] - strain[1])  # half the difference of the axes' strains
+    st.settle_shear_bias = _integrate(st.settle_shear_bias, shear_error, SETTLE_WALL_INTEGRAL,
+                                      INTEGRAL_LIMIT * stress, half, cap)
+    half = float(np.clip(half, -cap, cap))
     return growth, -half * width / duration, half * height / duration
 
 
@@ -291,7 +372,8 @@ class PrepareLoop:
     relax: int = 0  # chunks run in the current friction step, or in the settling phase
     lowest: float = 1.0  # lowest porosity reached
     jammed: bool = False  # the stress has reached the target once: growth by the controller
-    boost: float = 0.0  # growth step while the stress stays below the target (doubles per cycle)
+    boost: float = 0.0  # growth step while a jammed packing has collapsed (doubles per cycle)
+    jammed_stiffness: float = 0.0  # the packing's growth response when last jammed, Pa
     friction: float = 0.0  # inter-particle friction of the next cycle
     scale: float = 1.0  # common radius factor applied so far
     # lowest critical step seen since jamming (0: none yet): a chunk's own estimate, from the
@@ -301,7 +383,8 @@ class PrepareLoop:
     porosity: float = math.nan  # of the last cycle
     settled: bool = False  # the settling phase ended in equilibrium at the stress
     stress: float = math.nan  # of the last cycle, Pa
-    settle_bias: float = 0.0  # the settling controller's integral term, Pa
+    growth_bias: float = 0.0  # the radius controller's integral term, Pa
+    settle_shear_bias: float = 0.0  # the settling walls' integral term, Pa
 
 
 def prepare(config: dict, *, command: str | None = None, sources=(),
@@ -390,7 +473,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         at_stress = abs(stress - target_stress) <= tol * target_stress
         done = False
         growth = 0.0  # relative radius change after this cycle
-        if st.phase == "grow" and at_stress:
+        if st.phase == "grow" and st.jammed and at_stress:  # (not a gas's collision)
             st.phase, st.relax = "friction", 0
         elif st.phase == "friction":
             st.relax += 1
@@ -399,6 +482,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             # (that would compact the sample past the target); the box gets a margin, as
             # two walls move
             st.phase, st.relax = "settle", 0
+            st.growth_bias = st.boost = 0.0  # the friction phase's creep is not the settling's
             margin = 2.0 * float(scene.radius.max())
             scene.box = (-margin, width + margin, -margin, height + margin)
             scene.material = replace(
@@ -421,8 +505,8 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                     or porosity < target_porosity - settle_slack)
             if not done:
                 st.relax += 1  # one more chunk, the radii holding the stress
-                growth, vx, vy = _settle_control(result, axes, target_stress, st, cap=cap,
-                                                 duration=chunk * float(result.dt))
+                growth, vx, vy = _settle_control(result, axes, target_stress, st, gain=gain,
+                                                 cap=cap, duration=chunk * float(result.dt))
                 scene.walls.vel[SETTLE_WALLS[0]] = (vx, 0.0)
                 scene.walls.vel[SETTLE_WALLS[1]] = (0.0, vy)
         elif st.phase == "friction" and (at_stress or st.relax >= int(p["relax_chunks"])):
@@ -437,23 +521,14 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             scene.material = replace(scene.material, friction=st.friction)
             st.relax = 0
         if not done and st.phase != "settle":
-            # proportional control on the jammed response ds = 2 kn g (2D) ...
-            growth = gain * (target_stress - stress) / (2.0 * kn)
-            if not st.jammed:  # ... the gas phase: the stiffness-based step would take forever
-                fraction_now = 1.0 - porosity
-                if fraction_now < gas_fraction:  # far from any jamming: big steps, up to it
-                    # (and a small step past it, so the fraction does reach it)
-                    growth = min(gas_cap, math.sqrt(gas_fraction / fraction_now) - 1.0 + cap)
-                else:  # near jamming: small steps, so the jamming overshoot stays small
-                    growth = max(growth, cap * (1.0 - stress / target_stress))
-            elif stress < (1.0 - tol) * target_stress:
-                # ... an unjammed (rearranging) packing barely responds: the step doubles each
-                # cycle the stress stays low, so it re-jams in a few cycles, not thousands
-                st.boost = max(2.0 * st.boost, growth)
-                growth = st.boost
-            else:
-                st.boost = 0.0
-            growth = float(np.clip(growth, -cap, gas_cap if not st.jammed else cap))
+            if st.jammed:  # the controller on the packing's stiffness
+                growth = _jammed_growth(_packing_stiffness(result)[1], stress, target_stress,
+                                        st, gain=gain, cap=cap)
+            elif 1.0 - porosity < gas_fraction:  # a gas, far from any jamming: big steps, up
+                # to it (and a small step past it, so the fraction does reach it)
+                growth = min(gas_cap, math.sqrt(gas_fraction / (1.0 - porosity)) - 1.0 + cap)
+            else:  # near jamming: small steps, so the jamming overshoot stays small
+                growth = cap * max(0.0, 1.0 - stress / target_stress)
         if growth:
             scene.radius = scene.radius * (1.0 + growth)
             st.scale *= 1.0 + growth

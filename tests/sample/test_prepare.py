@@ -78,10 +78,14 @@ def test_size_distribution_is_the_requested_one(sample):
 
 
 def test_sample_is_isotropic(sample):
-    # ~340 contacts: for an isotropic sample a is Rayleigh-distributed with sigma =
-    # sqrt(1 / (2 M)) ~ 0.04, mean ~ 0.05, 95th percentile ~ 0.09, so 0.1 (not method.md's
-    # 0.05, which needs thousands of contacts) separates isotropic from anisotropic here.
-    assert sample.attrs["fabric_a"] < 0.1
+    # ~340 contacts: were they independent, a would be Rayleigh-distributed with sigma =
+    # sqrt(1 / (2 M)) ~ 0.04 (mean 0.05). They are not (a disk's contacts share its
+    # neighbours): over seeds 0-7 of this sample (2026-12-21, prep.relax_chunks 10 and 40)
+    # a had mean 0.08 and rms 0.085 (as if M ~ 140), 0.016-0.129. The Rayleigh law of that
+    # rms puts its 97.5th percentile near 0.16, so 0.16 (not method.md's 0.05, which needs
+    # thousands of contacts: test_prepare_physics.py, over seeds) separates isotropic from
+    # anisotropic here; this seed gives 0.063.
+    assert sample.attrs["fabric_a"] < 0.16
     # the deviatoric stress of ~225 disks fluctuates like the force-weighted fabric (force
     # coefficient of variation ~0.7): about 0.1 of the mean at one sigma, so 0.25 here (2.5
     # sigma; this seed gave 0.11 with the old preparation and 0.21 with the current one).
