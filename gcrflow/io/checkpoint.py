@@ -14,7 +14,7 @@ engine is refused with a message naming what differs (:class:`CheckpointError`, 
 Use in a stage (``gcrflow/sample/prepare.py`` is the example)::
 
     ckpt = Checkpoint.for_stage("prepare", config, sources, path=checkpoint)
-    saved = ckpt.load()                  # None: start from scratch
+    saved = ckpt.load(Loop)              # None: start from scratch
     if saved is not None:
         scene, loop, series = saved.scene, Loop(**saved.state), saved.series
     for ...:
@@ -146,10 +146,12 @@ class Checkpoint:
         """Wall time of the stage so far, the runs before a resume included (s)."""
         return self._before + time.perf_counter() - self._started
 
-    def load(self) -> Saved | None:
+    def load(self, loop_type: type | None = None) -> Saved | None:
         """The saved progress if a checkpoint exists, else None. Raises
         :class:`CheckpointError` naming the file and what differs when it belongs to another
-        config, other inputs or another engine, or cannot be read."""
+        config, other inputs or another engine, or cannot be read, or when its loop state's
+        fields are not those of the dataclass ``loop_type`` (written by another version of
+        the stage: its controller state would not mean the same)."""
         if self.path is None:
             return None
         # temporaries of a checkpoint write that was killed half-way (atomic_path's names)
@@ -187,6 +189,13 @@ class Checkpoint:
             raise CheckpointError(f"checkpoint {exc}; {hint}") from None
         if not isinstance(state, dict):
             raise CheckpointError(f"{self.path}: checkpoint state is not a mapping; {hint}")
+        if loop_type is not None:
+            fields = {f.name for f in dataclasses.fields(loop_type)}
+            if set(state) != fields:
+                differ = ", ".join(sorted(set(state) ^ fields))
+                raise CheckpointError(
+                    f"{self.path}: checkpoint of another version of the stage (loop state "
+                    f"fields {differ} differ from {loop_type.__name__}'s); {hint}")
         extras = {}
         for name in extra_names:
             try:

@@ -220,7 +220,8 @@ def _box_size(scene: Scene) -> tuple[float, float]:
 GROWTH_INTEGRAL = 0.2
 #: below this share of prep.stress the jammed packing has collapsed (a rearrangement): the
 #: stiffness of its few loaded contacts says nothing of the growth that re-jams it, so the
-#: growth doubles each chunk from the stiffness-based step instead, and the integral restarts
+#: growth doubles each chunk from the step that would reload it as stiff as it last was, and
+#: the integral restarts
 UNJAMMED_SHARE = 0.1
 #: the integral terms stay within this many times prep.stress: holding the creep of the
 #: friction phase took about 5 (7,899 disks: growth ~5e-5 per chunk on a response ~kn), and
@@ -417,7 +418,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
     fraction = 1.0 - target_porosity
     _check_sizes(config)
     ckpt = Checkpoint.for_stage("prepare", config, sources, path=checkpoint)
-    saved = ckpt.load()
+    saved = ckpt.load(PrepareLoop)
     if saved is None:
         diameters = requested_diameters(config)
         base_radius = diameters / 2.0

@@ -84,6 +84,25 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path, key, value, what):
         Checkpoint(path, {**identity, key: value}).load()
 
 
+@dataclass
+class OtherLoop:
+    cycle: int
+    phase: str
+    bias: float
+
+
+def test_a_checkpoint_of_another_version_of_the_stage_is_refused(tmp_path):
+    """A loop state whose fields are not the stage's (its controller changed since) is not
+    resumed: the file, the differing fields and what to do are named."""
+    identity = {"stage": "t", "config_hash": "h", "inputs": [], "engine_hash": "e"}
+    path = tmp_path / "s.checkpoint.nc"
+    Checkpoint(path, identity, 1.0).save(pile(seed=5), Loop(3, "friction", 0.5), {})
+    assert Checkpoint(path, identity).load(Loop).state["cycle"] == 3
+    with pytest.raises(CheckpointError, match=r"another version of the stage .*bias, gain.*"
+                                              r"delete it to start the stage over"):
+        Checkpoint(path, identity).load(OtherLoop)
+
+
 def test_an_unreadable_checkpoint_is_refused(tmp_path):
     path = tmp_path / "s.checkpoint.nc"
     path.write_bytes(b"CDF\x01 truncated")
