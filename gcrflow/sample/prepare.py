@@ -24,14 +24,21 @@
    doubles each chunk until the packing re-jams. Before 2026-12-21 the step was sized by
    ``2 kn`` and doubled while ``s`` was below the tolerance band: the stress then swung
    between ~1 Pa and 2-5 kPa from chunk to chunk, and no friction step ended at the stress.
+   Through steps 2 and 3 the contacts are softer than the test's (stiffness scaling,
+   :func:`_preparation_stiffness`): kn = ``min(contact.kn, prep.stiffness_number x
+   prep.stress)``, ks scaled with it. Above a stiffness number kn / p of about 1e4 a packing
+   is in the rigid limit (overlaps about p / kn of a diameter), and the steps it needs to
+   rearrange grow as sqrt(kn / p): the critical step shrinks as 1 / sqrt(kn), its inertial
+   time does not.
 3. Once the stress is within ``prep.stress_tolerance``, friction steps: the inter-particle
    friction is multiplied by ``prep.friction_factor``, the sample relaxes (at most
    ``prep.relax_chunks`` chunks, the radii still holding the stress) until the stress is back
    within tolerance, and so on until the porosity ``1 - disk area / wall-enclosed area`` is at
    most ``prep.target_porosity``. Below ``prep.min_friction`` the target is out of reach
    (denser than frictionless disks pack): :class:`PrepareError` names the lowest porosity.
-4. Settling: under the test contact law (``contact.*``; its friction, if lower than the one
-   reached, is not applied yet: that would compact the sample past the target) the packing
+4. Settling: under the test contact law (``contact.*``, its stiffness too; its friction, if
+   lower than the one reached, is not applied yet: that would compact the sample past the
+   target; the stress of the overlaps left jumps by the stiffnesses' ratio) the packing
    comes to rest, until both axes' wall stresses are within ``prep.stress_tolerance`` of
    ``prep.stress``, and within half that of each other (the stress is isotropic: method.md asks
    |sxx - syy| / mean below 5 %) with the mean unbalanced force below
@@ -180,6 +187,14 @@ def _check_sizes(config: dict) -> None:
             f"({largest:.4g} m) must fit at least 3 times across the smaller side")
 
 
+def _preparation_stiffness(kn: float, prep: dict) -> float:
+    """The normal stiffness of the radius expansion and the friction decrease: ``kn`` (the
+    test's) lowered to ``prep.stiffness_number`` x ``prep.stress`` if that is softer (stiffness
+    scaling, in the rigid limit)."""
+    number = prep.get("stiffness_number")
+    return kn if number is None else min(kn, float(number) * float(prep["stress"]))
+
+
 def _box_walls(width: float, height: float) -> Walls:
     corners = [(0.0, 0.0), (width, 0.0), (width, height), (0.0, height)]
     return Walls.from_segments([(*corners[k], *corners[(k + 1) % 4]) for k in range(4)])
@@ -228,6 +243,11 @@ UNJAMMED_SHARE = 0.1
 #: a bound of 1 left the stress at ~600 Pa; unbounded, a 31 kPa jam overshoot of 225 disks
 #: wound it to -6 kPa, which then shrank the collapsed packing for hundreds of chunks
 INTEGRAL_LIMIT = 10.0
+#: errors larger than this many times prep.stress are not integrated: a transient (a jam's
+#: overshoot, the stress jump at the switch to the test's stiffness) would wind the integral
+#: up against the creep it is there for (7,899 disks at d = 1.6 mm: the switch's 8.8 kPa left
+#: it at -1.9 kPa, which shrank the packing on past the target until it collapsed)
+INTEGRAL_BAND = 1.0
 #: the settling's walls: the share of the difference between the axes they take per chunk,
 #: proportional and added to an integral term (the same creep). Measured on the default
 #: specimen at d = 0.8 mm (31,594 disks) and on 225 disks: walls stepped by the full affine
@@ -257,28 +277,34 @@ def _packing_stiffness(result) -> tuple[np.ndarray, float]:
     return k, 0.5 * float(k[0, 0] + 2.0 * k[0, 1] + k[1, 1])
 
 
-def _integrate(bias: float, error: float, share: float, limit: float, step: float,
+def _integrate(bias: float, error: float, share: float, target: float, step: float,
                cap: float) -> float:
     """The integral term ``bias`` (Pa) after adding ``share`` of ``error``, bounded by
-    ``+- limit``, unless the controller's ``step`` is at its ``cap`` with the error pushing
-    it further (no wind-up there; an error the other way still unwinds it)."""
+    :data:`INTEGRAL_LIMIT` x ``target`` (Pa), unless the controller's ``step`` is at its
+    ``cap`` with the error pushing it further (no wind-up there; an error the other way
+    still unwinds it) or the error is beyond :data:`INTEGRAL_BAND` x ``target`` (a
+    transient)."""
     if abs(step) > cap and (step > 0.0) == (error > 0.0):
         return bias
+    if abs(error) > INTEGRAL_BAND * target:
+        return bias
+    limit = INTEGRAL_LIMIT * target
     return float(np.clip(bias + share * error, -limit, limit))
 
 
 def _growth_control(k_growth: float, error: float, st: PrepareLoop, *, gain: float,
-                    cap: float, limit: float) -> float:
+                    cap: float, target: float) -> float:
     """The homothetic radius growth that takes the mean stress of a jammed packing towards
     its target, ``error`` (Pa) away: proportional (``gain``) and integral
-    (:data:`GROWTH_INTEGRAL`, held in ``st.growth_bias``, within ``+- limit`` Pa: a creeping
-    packing keeps a proportional controller off by its creep over the gain), sized by the
+    (:data:`GROWTH_INTEGRAL`, held in ``st.growth_bias``, :func:`_integrate` for the target
+    stress ``target``: a creeping packing keeps a proportional controller off by its creep
+    over the gain), sized by the
     packing's response ``k_growth`` (:func:`_packing_stiffness`) and capped at ``cap``. It
     acts through the whole packing at once."""
     if k_growth <= 0.0:  # nothing loaded: grow at the cap towards a jam
         return cap if error > 0.0 else 0.0
     growth = (gain * error + st.growth_bias + GROWTH_INTEGRAL * error) / k_growth
-    st.growth_bias = _integrate(st.growth_bias, error, GROWTH_INTEGRAL, limit, growth, cap)
+    st.growth_bias = _integrate(st.growth_bias, error, GROWTH_INTEGRAL, target, growth, cap)
     return float(np.clip(growth, -cap, cap))
 
 
@@ -301,8 +327,7 @@ def _jammed_growth(k_growth: float, stress: float, target: float, st: PrepareLoo
         return st.boost
     st.boost = 0.0
     st.jammed_stiffness = k_growth
-    return _growth_control(k_growth, error, st, gain=gain, cap=cap,
-                           limit=INTEGRAL_LIMIT * target)
+    return _growth_control(k_growth, error, st, gain=gain, cap=cap, target=target)
 
 
 def _settle_control(result, axes: tuple[float, float], stress: float, st: PrepareLoop, *,
@@ -328,9 +353,13 @@ def _settle_control(result, axes: tuple[float, float], stress: float, st: Prepar
         + SETTLE_WALL_INTEGRAL * shear_error
     strain = np.linalg.solve(k, np.array([shear, -shear]))
     half = 0.5 * float(strain[0] - strain[1])  # half the difference of the axes' strains
+    # at most the strain that would shift the axes by the target stress itself: a wall step
+    # at prep.growth_rate rams a stiff packing (a runaway to 380 kPa was seen with chunks
+    # shorter than a stress wave's crossing of the specimen)
+    wall_cap = min(cap, stress / max(float(k[0, 0] - k[0, 1]), 1e-300))
     st.settle_shear_bias = _integrate(st.settle_shear_bias, shear_error, SETTLE_WALL_INTEGRAL,
-                                      INTEGRAL_LIMIT * stress, half, cap)
-    half = float(np.clip(half, -cap, cap))
+                                      stress, half, wall_cap)
+    half = float(np.clip(half, -wall_cap, wall_cap))
     return growth, -half * width / duration, half * height / duration
 
 
@@ -408,7 +437,8 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
     target_porosity = float(p["target_porosity"])
     tol = float(p["stress_tolerance"])
     settle_max, settle_slack = int(p["settle_max_chunks"]), float(p["settle_porosity_slack"])
-    kn = float(c["kn"])
+    kn, ks = float(c["kn"]), float(c["ks"])
+    kn_prep = _preparation_stiffness(kn, p)
     cap, gain = float(p["growth_rate"]), float(p["gain"])
     gas_cap = max(cap, float(p["gas_growth_rate"]))
     gas_fraction = float(p["gas_fraction"])
@@ -428,7 +458,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         radius = base_radius * scale
         pos = _place(radius, width, height, rng)
         friction = float(p["initial_friction"])
-        material = Material(kn=kn, ks=float(c["ks"]), friction=friction,
+        material = Material(kn=kn_prep, ks=ks * kn_prep / kn, friction=friction,
                             density=float(c["density"]), wall_friction=0.0,
                             local_damping=float(p["local_damping"]))
         scene = Scene.from_arrays(pos[:, 0], pos[:, 1], radius, material,
@@ -484,10 +514,14 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             # two walls move
             st.phase, st.relax = "settle", 0
             st.growth_bias = st.boost = 0.0  # the friction phase's creep is not the settling's
+            # the test's stiffness: the stress of the overlaps left grows with it, the
+            # critical step shrinks (the lowest seen is forgotten)
+            st.jammed_stiffness *= kn / scene.material.kn
+            st.dt_critical_min = 0.0
             margin = 2.0 * float(scene.radius.max())
             scene.box = (-margin, width + margin, -margin, height + margin)
             scene.material = replace(
-                scene.material, friction=max(st.friction, float(c["friction"])),
+                scene.material, kn=kn, ks=ks, friction=max(st.friction, float(c["friction"])),
                 local_damping=float(c["local_damping"]),
                 damping_ratio=float(c["damping_ratio"]),
                 rolling_friction=float(c["rolling_friction"]))
@@ -502,8 +536,11 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                           * (axes[0] + axes[1]))
             # ... or given up: a large packing at this stress creeps without end, so the
             # settling is bounded in chunks and in porosity, which the size sweeps need equal
+            # (the porosity bound once the stress is back after a chunk at the test's stiffness:
+            # a sample is never written with the stress of the softer contacts' overlaps)
             done = (st.settled or st.relax >= settle_max
-                    or porosity < target_porosity - settle_slack)
+                    or (porosity < target_porosity - settle_slack and st.relax >= 1
+                        and at_stress))
             if not done:
                 st.relax += 1  # one more chunk, the radii holding the stress
                 growth, vx, vy = _settle_control(result, axes, target_stress, st, gain=gain,
@@ -551,12 +588,13 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
                            f"{st.stress:.4g} Pa (target {target_stress:g})")
 
     progress.close()
-    if st.phase == "settle" and st.relax == 0 and st.porosity < target_porosity - settle_slack:
-        # the growth (or a friction step) compacted the packing past the target at once: a
+    if (st.phase == "settle" and st.friction == float(p["initial_friction"])
+            and st.porosity < target_porosity - settle_slack):
+        # the growth compacted the packing past the target before any friction step: a
         # large packing at kn / (p d) ~ 1e8 jams denser than a small one at the same friction
         log.warning("prepare: the packing reached porosity %.4f at friction %.3g, more than "
                     "prep.settle_porosity_slack (%g) below prep.target_porosity %.4g, before "
-                    "any settling: it jams denser than the target at this friction (a higher "
+                    "any friction step: it jams denser than the target at this friction (a higher "
                     "prep.initial_friction jams looser)", st.porosity, st.friction,
                     settle_slack, target_porosity)
     elif st.phase == "settle" and not st.settled:
@@ -574,7 +612,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
         result = run(scene, 0, dt=float(result.dt))
         scene = result.scene
     scene.material = Material(
-        kn=kn, ks=float(c["ks"]), friction=float(c["friction"]), density=float(c["density"]),
+        kn=kn, ks=ks, friction=float(c["friction"]), density=float(c["density"]),
         wall_friction=float(c["wall_friction"]), local_damping=float(c["local_damping"]),
         damping_ratio=float(c["damping_ratio"]), rolling_friction=float(c["rolling_friction"]),
     )

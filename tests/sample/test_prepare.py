@@ -25,6 +25,10 @@ STRESS_TOL = 0.05
 #: the friction step that crosses the target may overshoot it: a step lowers porosity by at
 #: most a few 1e-3 here
 POROSITY_OVERSHOOT = 0.01
+#: the settling under the test's stiffness releases the overlaps of the softer preparation
+#: contacts (prep.stiffness_number): the porosity rises by 1e-4 to 3e-4 from the friction
+#: phase's end (0.8 and 1.6 mm default specimens, 225 disks here: 5e-5)
+POROSITY_RELEASE = 1.0e-3
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +60,7 @@ def test_reaches_stress_and_porosity(sample):
     # Love-Weber stress over the wall-enclosed area agrees with the walls (equilibrium)
     mean = 0.5 * (sample.attrs["stress_xx"] + sample.attrs["stress_yy"])
     assert abs(mean - sample.attrs["wall_stress"]) <= 0.05 * target
-    assert 0.21 - POROSITY_OVERSHOOT <= sample.attrs["porosity"] <= 0.21
+    assert 0.21 - POROSITY_OVERSHOOT <= sample.attrs["porosity"] <= 0.21 + POROSITY_RELEASE
     assert sample.attrs["settle_converged"] == 1 and sample.attrs["settle_chunks"] >= 1
     area = (sample.attrs["xmax"] - sample.attrs["xmin"]) * (sample.attrs["ymax"]
                                                               - sample.attrs["ymin"])
@@ -109,7 +113,7 @@ def test_settling_is_bounded_and_says_so(caplog, monkeypatch):
     with caplog.at_level(logging.WARNING, logger="gcrflow"):
         ds = prepare(config)
     assert ds.attrs["settle_converged"] == 0 and ds.attrs["settle_chunks"] == 1
-    assert 0.21 - POROSITY_OVERSHOOT <= ds.attrs["porosity"] <= 0.21
+    assert 0.21 - POROSITY_OVERSHOOT <= ds.attrs["porosity"] <= 0.21 + POROSITY_RELEASE
     assert "settling stopped after 1 chunks" in caplog.text
 
 
@@ -123,7 +127,10 @@ def test_a_target_looser_than_the_jam_is_warned_about(caplog, monkeypatch):
     with caplog.at_level(logging.WARNING, logger="gcrflow"):
         ds = prepare(config)
     assert ds.attrs["porosity"] < 0.295
-    assert ds.attrs["settle_chunks"] == 0  # (in equilibrium at that moment or not: rounding)
+    # it still settles under the test's stiffness until the stress is back (the softer
+    # preparation contacts' overlaps would read about 10 x prep.stress under it)
+    assert ds.attrs["settle_chunks"] >= 1
+    assert abs(ds.attrs["wall_stress"] - 1000.0) <= STRESS_TOL * 1000.0
     assert ds.attrs["final_friction"] == 0.5  # never lowered
     assert "jams denser than the target" in caplog.text
     assert "prep.initial_friction" in caplog.text

@@ -10,6 +10,8 @@ from gcrflow.engine import run
 from gcrflow.engine.state import Material, Scene
 from gcrflow.sample.prepare import (
     GROWTH_INTEGRAL,
+    INTEGRAL_BAND,
+    INTEGRAL_LIMIT,
     SETTLE_WALL_GAIN,
     SETTLE_WALL_INTEGRAL,
     UNJAMMED_SHARE,
@@ -55,38 +57,47 @@ def test_growth_is_proportional_plus_integral_sized_by_the_stiffness(lattice):
     _, k_growth = _packing_stiffness(lattice)
     st = PrepareLoop()
     error, gain = 100.0, 1.0
-    growth = _growth_control(k_growth, error, st, gain=gain, cap=1e-3, limit=1e4)
+    growth = _growth_control(k_growth, error, st, gain=gain, cap=1e-3, target=1e4)
     assert growth == pytest.approx((gain + GROWTH_INTEGRAL) * error / k_growth, rel=1e-12)
     assert st.growth_bias == pytest.approx(GROWTH_INTEGRAL * error)
     # the integral keeps adding while the error stays: a creeping packing is caught up with
-    again = _growth_control(k_growth, error, st, gain=gain, cap=1e-3, limit=1e4)
+    again = _growth_control(k_growth, error, st, gain=gain, cap=1e-3, target=1e4)
     assert again == pytest.approx((gain + 2 * GROWTH_INTEGRAL) * error / k_growth, rel=1e-12)
     # above the stress: the radii shrink
     assert _growth_control(k_growth, -1.0e4, PrepareLoop(), gain=gain, cap=1e-3,
-                           limit=1e4) < 0.0
+                           target=1e4) < 0.0
 
 
 def test_growth_is_capped_without_wind_up_and_its_integral_bounded(lattice):
     _, k_growth = _packing_stiffness(lattice)
     st = PrepareLoop()
-    cap, limit = 1e-6, 1e4
+    cap, target = 1e-6, 1e3
+    limit = INTEGRAL_LIMIT * target
     huge = 1.0e3 * cap * k_growth  # Pa: a step far past the cap
     for _ in range(5):
-        assert _growth_control(k_growth, huge, st, gain=1.0, cap=cap, limit=limit) == cap
+        assert _growth_control(k_growth, huge, st, gain=1.0, cap=cap, target=target) == cap
     assert st.growth_bias == 0.0  # the integral did not grow while at the cap
     # an error the other way unwinds it even at the cap (the step still at +cap)
     st.growth_bias = 0.5 * limit
-    assert _growth_control(k_growth, -100.0, st, gain=1.0, cap=cap, limit=limit) == cap
+    assert _growth_control(k_growth, -100.0, st, gain=1.0, cap=cap, target=target) == cap
     assert st.growth_bias == pytest.approx(0.5 * limit - GROWTH_INTEGRAL * 100.0)
-    # within the cap the integral stays within +- limit, so a transient cannot build a bias
-    # that outlives it (225 disks: a 31 kPa jam overshoot then shrank the collapsed packing
-    # at the cap for 400 chunks)
+    # within the cap the integral stays within INTEGRAL_LIMIT x the target, so a lasting
+    # error cannot build a bias that outlives it (225 disks: a 31 kPa jam overshoot then
+    # shrank the collapsed packing at the cap for 400 chunks)
     st = PrepareLoop()
-    _growth_control(k_growth, -3.0e4, st, gain=1.0, cap=1.0, limit=1000.0)
-    assert st.growth_bias == -1000.0
+    for _ in range(round(2 * INTEGRAL_LIMIT / GROWTH_INTEGRAL)):
+        _growth_control(k_growth, -INTEGRAL_BAND * target, st, gain=1.0, cap=1.0,
+                        target=target)
+    assert st.growth_bias == -limit
+    # an error beyond the band (a transient: a jam's overshoot, the switch to the test's
+    # stiffness) is not integrated at all, though the proportional step takes it
+    st = PrepareLoop()
+    shrink = _growth_control(k_growth, -3.0 * target, st, gain=1.0, cap=1.0, target=target)
+    assert st.growth_bias == 0.0
+    assert shrink == pytest.approx(-3.0 * target * (1.0 + GROWTH_INTEGRAL) / k_growth)
     # nothing loaded: the cap towards a jam, nothing if above the stress
-    assert _growth_control(0.0, 5.0, PrepareLoop(), gain=1.0, cap=cap, limit=limit) == cap
-    assert _growth_control(0.0, -5.0, PrepareLoop(), gain=1.0, cap=cap, limit=limit) == 0.0
+    assert _growth_control(0.0, 5.0, PrepareLoop(), gain=1.0, cap=cap, target=target) == cap
+    assert _growth_control(0.0, -5.0, PrepareLoop(), gain=1.0, cap=cap, target=target) == 0.0
 
 
 def test_a_collapsed_packing_grows_by_a_doubling_step(lattice):
@@ -136,6 +147,16 @@ def test_settling_walls_take_the_difference_between_the_axes(lattice):
     assert vy * duration / side == pytest.approx(half, rel=1e-9)
     assert st.settle_shear_bias == pytest.approx(SETTLE_WALL_INTEGRAL * 50.0)
     assert math.isfinite(vx) and math.isfinite(vy)
+    # an axis far off: the walls step at most the strain that shifts the axes by the target
+    # stress (a step at the cap would ram the stiff packing), and the integral holds
+    st = PrepareLoop()
+    big = 1.0e4  # Pa, the target; the axes 6 x that apart (beyond the integral's band)
+    growth, vx, vy = _settle_control(lattice, (1000.0, 1000.0 + 6.0 * big), big, st,
+                                     gain=1.0, cap=1.0, duration=duration)
+    wall_cap = big / (k[0, 0] - k[0, 1])
+    assert -vx * duration / side == pytest.approx(wall_cap, rel=1e-9)
+    assert vy * duration / side == pytest.approx(wall_cap, rel=1e-9)
+    assert st.settle_shear_bias == 0.0
     # a collapsed packing: the walls stay, the radii take the doubling step
     st = PrepareLoop()
     growth, vx, vy = _settle_control(lattice, (10.0, 50.0), target, st, gain=1.0, cap=cap,
