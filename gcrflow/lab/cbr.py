@@ -248,8 +248,14 @@ class CBRTest(LoadingTest):
             servo_wall(state, w, self.surcharge * self.plate_length, dt=dt, alpha=self.alpha,
                        vmax=vmax)
         if state.phase == "seat":
-            servo_wall(state, PISTON, self.surcharge * self.width, dt=dt, alpha=self.alpha,
-                       vmax=vmax)
+            # the servo drives the face; a disk at a corner of the piston also presses on the
+            # lower end of a side, and the seating (like the curve) is on the whole piston's
+            # force: the face takes what the sides do not (a 23-disk mould held the face at
+            # the surcharge with 2 x the surcharge on the piston for 2,000 chunks)
+            sides = 0.0 if state.result is None else float(
+                sum(state.result.wall_force[w, 1] for w in (PISTON_LEFT, PISTON_RIGHT)))
+            servo_wall(state, PISTON, max(self.surcharge * self.width - sides, 0.0), dt=dt,
+                       alpha=self.alpha, vmax=vmax)
         else:
             for w in PISTON_WALLS:
                 walls.servo[w] = 0
