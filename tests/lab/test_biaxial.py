@@ -127,10 +127,10 @@ def test_mobilized_friction_of_disks_in_the_known_range(test_run):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="open (issue 6): the peak of a dense 2D disk packing is "
                    "about 20 to 26 degrees; on this 290-disk specimen one sample's peak is "
-                   "noise (17.2 to 23.5 over 5 seeds, the default seed 23.5 after the engine's "
-                   "renumbering changed only the rounding; 18.1 before); the mean of seeds 1-4 "
-                   "is 19.9 (17.2, 20.6, 20.8, 20.9), and the default 2,247-disk specimen gave "
-                   "18.7")
+                   "noise: with the stiffness-scaled preparation (2026-12-21) seeds 0-4 gave "
+                   "22.7, 17.8, 18.7, 18.5, 17.9 (the mean of seeds 1-4 18.2; 19.9 before: "
+                   "17.2, 20.6, 20.8, 20.9), and the default 2,247-disk specimen gave 18.7 "
+                   "with the earlier preparation")
 def test_peak_friction_of_dense_disks_in_the_known_range(tmp_path):
     peaks = []
     for seed in (1, 2, 3, 4):
