@@ -71,7 +71,8 @@ STANDARD_PRESSURE = {0.00254: 6.9e6, 0.00508: 10.3e6}
 SEATING_INERTIAL_NUMBER, SEATING_PRESSURE = 1e-3, 6.9e6
 
 BOTTOM, RIGHT, PISTON, LEFT, PISTON_LEFT, PISTON_RIGHT, PLATE_LEFT, PLATE_RIGHT = range(8)
-PISTON_WALLS = (PISTON, PISTON_LEFT, PISTON_RIGHT)
+PISTON_SIDES = (PISTON_LEFT, PISTON_RIGHT)
+PISTON_WALLS = (PISTON, *PISTON_SIDES)
 PLATES = (PLATE_LEFT, PLATE_RIGHT)
 
 CBR_SERIES: dict[str, tuple[str, str]] = {
@@ -253,7 +254,7 @@ class CBRTest(LoadingTest):
             # force: the face takes what the sides do not (a 23-disk mould held the face at
             # the surcharge with 2 x the surcharge on the piston for 2,000 chunks)
             sides = 0.0 if state.result is None else float(
-                sum(state.result.wall_force[w, 1] for w in (PISTON_LEFT, PISTON_RIGHT)))
+                sum(state.result.wall_force[w, 1] for w in PISTON_SIDES))
             servo_wall(state, PISTON, max(self.surcharge * self.width - sides, 0.0), dt=dt,
                        alpha=self.alpha, vmax=vmax)
         else:
@@ -272,7 +273,7 @@ class CBRTest(LoadingTest):
         piston = self._piston_force(result) / self.width
         if state.phase == "seat":
             face_y = walls.p0[PISTON, 1]
-            for w in (PISTON_LEFT, PISTON_RIGHT):  # the sides follow the servo-held face
+            for w in PISTON_SIDES:  # the sides follow the servo-held face
                 shift = face_y - min(walls.p0[w, 1], walls.p1[w, 1])
                 walls.p0[w, 1] += shift
                 walls.p1[w, 1] += shift

@@ -191,7 +191,7 @@ def _preparation_stiffness(kn: float, prep: dict) -> float:
     """The normal stiffness of the radius expansion and the friction decrease: ``kn`` (the
     test's) lowered to ``prep.stiffness_number`` x ``prep.stress`` if that is softer (stiffness
     scaling, in the rigid limit)."""
-    number = prep.get("stiffness_number")
+    number = prep["stiffness_number"]
     return kn if number is None else min(kn, float(number) * float(prep["stress"]))
 
 
@@ -298,9 +298,8 @@ def _growth_control(k_growth: float, error: float, st: PrepareLoop, *, gain: flo
     its target, ``error`` (Pa) away: proportional (``gain``) and integral
     (:data:`GROWTH_INTEGRAL`, held in ``st.growth_bias``, :func:`_integrate` for the target
     stress ``target``: a creeping packing keeps a proportional controller off by its creep
-    over the gain), sized by the
-    packing's response ``k_growth`` (:func:`_packing_stiffness`) and capped at ``cap``. It
-    acts through the whole packing at once."""
+    over the gain), sized by the packing's response ``k_growth`` (:func:`_packing_stiffness`)
+    and capped at ``cap``. It acts through the whole packing at once."""
     if k_growth <= 0.0:  # nothing loaded: grow at the cap towards a jam
         return cap if error > 0.0 else 0.0
     growth = (gain * error + st.growth_bias + GROWTH_INTEGRAL * error) / k_growth
