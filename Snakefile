@@ -37,6 +37,7 @@ include: "rules/analysis.smk"
 include: "rules/calibrate.smk"
 include: "rules/study.smk"
 include: "rules/demo.smk"
+include: "rules/benchmark.smk"
 
 
 rule all:

@@ -668,6 +668,33 @@ def _add_study_parsers(sub) -> None:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser(
+        "benchmark-merge", help="merge the run-time-against-error benchmark's runs "
+                                "(results/benchmark.nc)",
+        description="Read every variant's biaxial, meso-analysis and CBR files for every seed "
+                    "of benchmark.seeds under --runs (as rules/benchmark.smk names them) and "
+                    "write the benchmark dataset: wall times, results and their errors against "
+                    "the reference variant on the same seed.")
+    _add_config_options(p, uses=": seed, benchmark.*", example="")
+    p.add_argument("--table", required=True, metavar="BENCHMARK.tsv",
+                   help="the variant table (params/benchmark.tsv)")
+    p.add_argument("--runs", required=True, type=Path, metavar="DIR",
+                   help="the benchmark's directory (results/benchmark)")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.nc",
+                   help="the benchmark dataset")
+    p.set_defaults(func=cmd_benchmark_merge)
+
+    p = sub.add_parser(
+        "benchmark-report", help="the benchmark's HTML page, Pareto plot and Markdown table",
+        description="Write the page of BENCHMARK.nc (the Pareto plot embedded, the verdict on "
+                    "the defaults) and its table as Markdown for BENCHMARKS.md.")
+    p.add_argument("benchmark", metavar="BENCHMARK.nc", help="dataset of benchmark-merge")
+    p.add_argument("--markdown", type=_out_path, required=True, metavar="OUT.md",
+                   help="the summary table as Markdown")
+    p.add_argument("--out", type=_out_path, required=True, metavar="OUT.html",
+                   help="the page")
+    p.set_defaults(func=cmd_benchmark_report)
+
+    p = sub.add_parser(
         "crate", help="Workflow Run RO-Crate of a study run",
         description="Write a Workflow Run RO-Crate directory: the workflow, its inputs and "
                     "outputs, the run's parameters and the software versions.")
@@ -710,10 +737,19 @@ def cmd_guard(args, argv) -> int:
         raise CLIError(f"guard: {cmd[0]}: cannot run ({exc.strerror or exc})") from None
 
 
+def _write_merged(ds, out: Path) -> None:
+    """Write a merged dataset (all or nothing); an OS error is a CLI error naming ``out``."""
+    from gcrflow.io.stage import write_stage_output
+
+    try:
+        write_stage_output(ds, out)
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+
+
 def cmd_merge(args, argv) -> int:
     from gcrflow.config import load_config
     from gcrflow.io.merge import merge_study
-    from gcrflow.io.stage import write_stage_output
     from gcrflow.io.study import load_study, study_notes
 
     try:
@@ -728,10 +764,7 @@ def cmd_merge(args, argv) -> int:
                          notes=notes)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
-    try:
-        write_stage_output(ds, args.out)
-    except OSError as exc:
-        raise _cannot_write(args.out, exc) from None
+    _write_merged(ds, args.out)
     log.info("wrote %s: %d runs (%d failed) x %d confinements", args.out, ds.sizes["run"],
              ds.attrs["failed_runs"], ds.sizes["confining"])
     return EXIT_OK
@@ -773,6 +806,49 @@ def cmd_report(args, argv) -> int:
         raise _cannot_write(exc.filename or args.out, exc) from None
     log.info("wrote %s (%d figures, %.0f kB)", args.out, len(report.figures),
              len(report.html) / 1e3)
+    return EXIT_OK
+
+
+def cmd_benchmark_merge(args, argv) -> int:
+    from gcrflow.config import load_config
+    from gcrflow.io.benchmark import load_benchmark, merge_benchmark
+
+    try:
+        config = load_config(args.config, args.overrides)
+        table = load_benchmark(args.table)
+        ds = merge_benchmark(table, args.runs, config, command=_command_line(argv),
+                             sources=[args.table, *([args.config] if args.config else [])])
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    _write_merged(ds, args.out)
+    log.info("wrote %s: %d variants x %d seeds (%d failed)", args.out, ds.sizes["variant"],
+             ds.sizes["seed"], ds.attrs["failed"])
+    return EXIT_OK
+
+
+def cmd_benchmark_report(args, argv) -> int:
+    import contextlib
+
+    import xarray as xr
+
+    from gcrflow.io.atomic import atomic_path
+    from gcrflow.report.benchmark import benchmark_report
+
+    path = _existing_file(args.benchmark, "benchmark dataset")
+    try:
+        with xr.open_dataset(path) as ds:
+            report, markdown = benchmark_report(ds.load(), source=str(args.benchmark))
+    except (OSError, ValueError, KeyError) as exc:
+        raise CLIError(f"benchmark-report: {path}: {exc}") from None
+    try:  # both files or neither
+        with contextlib.ExitStack() as stack:
+            html = stack.enter_context(atomic_path(args.out))
+            md = stack.enter_context(atomic_path(args.markdown))
+            html.write_text(report.html, encoding="utf-8")
+            md.write_text(markdown, encoding="utf-8")
+    except OSError as exc:
+        raise _cannot_write(exc.filename or args.out, exc) from None
+    log.info("wrote %s and %s", args.out, args.markdown)
     return EXIT_OK
 
 

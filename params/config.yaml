@@ -13,6 +13,21 @@ study:                   # what `snakemake` runs (docs/workflow.md)
   cbr_states: [2.54mm]   # saved CBR states given the meso-analysis (under the piston)
   report_run: 0          # run whose states the report's roses and force-chain maps show
   calibrate_run: null    # run the calibrate rule uses; null: first with bs_ratio 6, friction 0.5
+benchmark:               # run time against error: `snakemake --cores 2 benchmark` (docs/workflow.md)
+  table: null            # variant table; null: params/benchmark.tsv
+  seeds: [1, 2, 3]       # every variant on the samples of each seed
+  settings:              # every benchmark stage, before the variant's keys
+    sample.base_diameter: 0.003
+    prep.target_porosity: 0.22
+    biaxial:sample.width: 0.05
+    biaxial:sample.height: 0.1
+    cbr:sample.width: 0.0762       # the half-scale mould of the quick study
+    cbr:sample.height: 0.0582
+    cbr.piston_width: 0.0248
+    biaxial.max_strain: 0.05       # past the peak (1 to 3 %) of these dense samples
+    biaxial.save_states: [peak]
+    cbr.max_penetration: 0.0031    # the 2.54 mm reading and its window
+    cbr.save_states: []
 # Every key, its units, default and range: params/schema/config.schema.json, docs/config.md.
 # Missing keys take their schema default.
 sample:

@@ -1,9 +1,18 @@
 # The study's table, runs and file names; shared by every rule (gcrflow.io.study).
 import os
 import shlex
+from functools import cache
+from pathlib import Path
 
 from snakemake.utils import Paramspace
 
+from gcrflow.io.benchmark import (
+    load_benchmark,
+    sample_file,
+    sample_id,
+    stage_overrides,
+    variant_files,
+)
 from gcrflow.io.provenance import config_hash, engine_hash
 from gcrflow.io.study import (
     SWEPT,
@@ -116,3 +125,52 @@ def test_sample(geometry):
     run's bs_ratio is 0."""
     return lambda wildcards: (f"{RUNS_DIR}/{wildcards.run}/"
                               f"{sample_role(geometry, clumped(ROWS[wildcards.run]))}.nc")
+
+
+# ---- the run-time-against-error benchmark (rules/benchmark.smk, gcrflow.io.benchmark)
+
+BENCHMARK = "results/benchmark"
+BENCHMARK_NC = "results/benchmark.nc"
+BENCHMARK_HTML = "reports/benchmark.html"
+BENCHMARK_MD = "reports/benchmark.md"
+BENCHMARK_TABLE = config["benchmark"]["table"] or os.path.join(
+    workflow.basedir, "params", "benchmark.tsv")
+BENCHMARK_SEEDS = [int(s) for s in config["benchmark"]["seeds"]]
+BENCHMARK_SETTINGS = config["benchmark"]["settings"]
+VARIANT_RUN = f"{BENCHMARK}/runs/{{variant}}/seed{{seed}}"
+
+
+@cache
+def benchmark_table():
+    """The variant table, read once and only when a benchmark job is wanted (a bad table
+    stops the benchmark, not the study)."""
+    return load_benchmark(BENCHMARK_TABLE)
+
+
+def variant_sets(geometry, sample_only=False):
+    """The --set options of a variant's stage on ``geometry`` (gcrflow.io.benchmark)."""
+
+    def sets(wildcards):
+        table = benchmark_table()
+        variant = wildcards.get("variant") or next(
+            v for v in table.variants
+            if sample_id(table, v, BENCHMARK_SETTINGS) == wildcards.sample)
+        items = stage_overrides(table, variant, BENCHMARK_SETTINGS, geometry,
+                                int(wildcards.seed), sample_only=sample_only)
+        return " ".join(f"--set {shlex.quote(item)}" for item in items)
+
+    return sets
+
+
+def variant_sample(geometry):
+    """The sample a variant's test on ``geometry`` reads."""
+    return lambda wildcards: str(sample_file(
+        BENCHMARK, sample_id(benchmark_table(), wildcards.variant, BENCHMARK_SETTINGS),
+        geometry, int(wildcards.seed)))
+
+
+def benchmark_files(wildcards=None):
+    """Every variant's files for every seed (what the merge reads)."""
+    table = benchmark_table()
+    return [str(p) for v in table.variants for s in BENCHMARK_SEEDS
+            for p in variant_files(BENCHMARK, v, s).values()]

@@ -39,6 +39,7 @@ from gcrflow.lab.loading import (
     LabError,
     LoadingState,
     LoadingTest,
+    chunk_skin,
     inertial_number,
     meso_row,
     next_dt,
@@ -125,6 +126,7 @@ class BiaxialTest(LoadingTest):
         self.integral = float(b["servo_integral"])
         self.chunk_steps = int(b["chunk_steps"])
         self.dt_factor = float(b["dt_factor"])
+        self.skin = chunk_skin(b, scene)
         self.max_chunks = int(b["max_chunks"])
         self.log_interval = float(b["log_interval"])
         self.save = list(b["save_states"])

@@ -43,6 +43,7 @@ from gcrflow.lab.loading import (
     LabError,
     LoadingState,
     LoadingTest,
+    chunk_skin,
     inertial_number,
     meso_row,
     next_dt,
@@ -224,6 +225,7 @@ class CBRTest(LoadingTest):
         self.integral = float(c["servo_integral"])
         self.chunk_steps = int(c["chunk_steps"])
         self.dt_factor = float(c["dt_factor"])
+        self.skin = chunk_skin(c, scene)
         self.max_chunks = int(c["max_chunks"])
         self.log_interval = float(c["log_interval"])
         self.save = list(c["save_states"])

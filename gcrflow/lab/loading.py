@@ -35,6 +35,7 @@ __all__ = [
     "quasi_static_rate",
     "run_loading",
     "series_dataset",
+    "chunk_skin",
     "servo_gain",
     "servo_integrate",
     "servo_wall",
@@ -176,16 +177,33 @@ def servo_wall(state: LoadingState, wall: int, target: float, *, dt: float, alph
     state.marks[f"servo_target_{wall}"] = target
 
 
+#: a servo wall's force errors beyond this fraction of its target are not integrated: a wall
+#: out of contact (error = target) or overshooting is the proportional servo's to correct at
+#: its speed cap; integrated, they wound the bias up into a limit cycle (the CBR surcharge
+#: plates at a slow piston speed: 0 to 13 x the surcharge, off the sample 40 % of the time)
+SERVO_INTEGRAL_BAND = 1.0
+#: the integral correction stays within this fraction of the target (anti-windup)
+SERVO_INTEGRAL_LIMIT = 1.0
+
+
 def servo_integrate(state: LoadingState, result: RunResult, integral: float) -> None:
     """Integral action at the chunk level: add ``integral`` times each servo wall's force
     error to its target. A proportional servo following a moving boundary lags by a steady
-    force error (speed / gain); this removes it."""
+    force error (speed / gain); this removes it. Errors of :data:`SERVO_INTEGRAL_BAND` times
+    the target or more are not integrated and the correction is bounded by
+    :data:`SERVO_INTEGRAL_LIMIT` times the target (anti-windup)."""
     force = wall_normal_forces(result)
     for w in np.flatnonzero(result.scene.walls.servo):
         target = state.marks.get(f"servo_target_{w}")
-        if target is not None:
-            key = f"servo_bias_{w}"
-            state.marks[key] = state.marks.get(key, 0.0) + integral * (target - force[w])
+        if target is None:
+            continue
+        error = target - force[w]
+        if abs(error) >= SERVO_INTEGRAL_BAND * abs(target):
+            continue
+        key = f"servo_bias_{w}"
+        limit = SERVO_INTEGRAL_LIMIT * abs(target)
+        state.marks[key] = float(np.clip(state.marks.get(key, 0.0) + integral * error,
+                                         -limit, limit))
 
 
 # --------------------------------------------------------------------------------------------
@@ -223,6 +241,8 @@ class LoadingTest:
     name = "test"
     chunk_steps = 200
     dt_factor = 0.3
+    #: Verlet skin of the engine's neighbour list (None: the engine's default)
+    skin: float | None = None
     max_chunks = 10_000
     log_interval = 5.0
 
@@ -254,11 +274,18 @@ def next_dt(state: LoadingState, dt_factor: float) -> float:
     return dt_factor * state.result.dt_critical
 
 
+def chunk_skin(section: dict, scene: Scene) -> float | None:
+    """The Verlet skin of a test's chunks: ``skin_factor`` of its config ``section`` times
+    the mean radius of ``scene``, or None (the engine's default) when it is null."""
+    factor = section["skin_factor"]
+    return None if factor is None else float(factor) * float(np.mean(scene.radius))
+
+
 def loading_chunk(state: LoadingState, test: LoadingTest) -> None:
     """The loop body: walls set, one engine chunk, row recorded, phase and stop decided."""
     test.control(state)
     result = run(state.scene, test.chunk_steps, dt=next_dt(state, test.dt_factor),
-                 damping_flow=test.damping_flow(state))
+                 skin=test.skin, damping_flow=test.damping_flow(state))
     state.scene = result.scene
     state.result = result
     state.chunks += 1

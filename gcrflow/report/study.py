@@ -306,6 +306,19 @@ def _runs_table(study: xr.Dataset) -> list[dict]:
     return rows
 
 
+def report_environment():
+    """The Jinja2 environment of the report templates (``gcrflow/report/templates``), with the
+    ``num`` filter: a number formatted, ``-`` for None and NaN."""
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.PackageLoader("gcrflow.report", "templates"),
+                             autoescape=jinja2.select_autoescape(["html", "j2"]),
+                             undefined=jinja2.StrictUndefined)
+    env.filters["num"] = lambda v, fmt="{:.3g}": "-" if v is None or (
+        isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+    return env
+
+
 def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
                  lab: pd.DataFrame | None = None, lab_source: str | None = None,
                  benchmarks: str | os.PathLike | None = None, report_run: int = 0,
@@ -318,8 +331,6 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
     ``report_run`` the run whose Mohr circles are drawn; ``calibration`` the dataset of
     ``gcrflow calibrate`` (:mod:`gcrflow.report.calibration`), read from
     ``calibration_source``; ``study_source`` is the path the page tells a reader to open."""
-    import jinja2
-
     from gcrflow.report.findings import findings_figures, study_findings
 
     report_run = int(report_run) % study.sizes["run"]
@@ -339,12 +350,7 @@ def study_report(study: xr.Dataset, *, states: Sequence[str | os.PathLike] = (),
     pngs = {name: _png(fig) for name, fig in figs.items() if fig is not None}
     images = {name: "data:image/png;base64," + base64.b64encode(data).decode()
               for name, data in pngs.items()}
-    env = jinja2.Environment(loader=jinja2.PackageLoader("gcrflow.report", "templates"),
-                             autoescape=jinja2.select_autoescape(["html", "j2"]),
-                             undefined=jinja2.StrictUndefined)
-    env.filters["num"] = lambda v, fmt="{:.3g}": "-" if v is None or (
-        isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
-    html = env.get_template("study.html.j2").render(
+    html = report_environment().get_template("study.html.j2").render(
         attrs=study.attrs, runs=_runs_table(study),
         confining=[float(c) for c in study["confining"].values],
         images=images, sweeps={p: SWEEPS[p][0] for p in SWEEPS},

@@ -167,25 +167,25 @@ def rate_pair(cbr_sample, tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="open (issue 6): this 306-disk mould is noise-dominated: "
-                   "median piston pressure 14.8 kPa at the default speed, 10.3 kPa at half of it "
-                   "(-31 %); the 1,993-disk mould gave 12.7 kPa at both (docs/cli.md)")
 def test_halving_the_speed_keeps_the_bearing_pressure(rate_pair):
     # the rate effect of the absolute local damping (contact.local_damping 0.7 in the
     # penetration): the median piston pressure fell by 37 to 55 % on each halving of the speed
     # (the default 1,993-disk mould from 1/8 to 1/64 of the former default speed, the 216-disk
     # quick mould at the former default). The median, not the mean: one jam under the piston
-    # (148 kPa for a millimetre) moved this mould's mean by 71 % in one run.
+    # (148 kPa for a millimetre) moved this mould's mean by 71 % in one run. With the servo's
+    # anti-windup (2026-12-21) this mould gave 17.5 and 14.7 kPa (-16 %; -31 % before, when
+    # the surcharge plates' wound-up integral made them leave the surface and slam back)
     fast, slow = (float(np.median(ds["piston_pressure"].values[1:])) for ds in rate_pair)
     assert abs(slow / fast - 1) < 0.2
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="open (issue 6): the quasi-static curve is a sawtooth of "
-                   "+-30 % over 1 mm and the ASTM origin correction moves with it: CBR 0.165 % "
-                   "(correction 1.21 mm) against 0.102 % (1.78 mm) at half the speed on this "
-                   "mould (-38 %); -12 % / -18 % at 2.54 / 5.08 mm on the 1,993-disk mould "
-                   "(docs/cli.md)")
+                   "+-30 % over 1 mm and the ASTM origin correction moves with it: on this "
+                   "306-disk mould CBR 0.148 % (2.54 mm: 0.121 %, correction 0.70 mm) against "
+                   "0.237 % (0.149 %, 0.74 mm) at half the speed (+60 %) with the servo's "
+                   "anti-windup (2026-12-21; 0.165 against 0.102 % before); -12 % / -18 % at "
+                   "2.54 / 5.08 mm on the 1,993-disk mould before it (docs/cli.md)")
 def test_halving_the_speed_keeps_the_cbr(rate_pair):
     fast, slow = rate_pair
     assert abs(slow.attrs["cbr"] / fast.attrs["cbr"] - 1) < 0.03

@@ -1,0 +1,198 @@
+"""The benchmark report: run time against error from the benchmark dataset
+(:func:`gcrflow.io.benchmark.merge_benchmark`): a table per variant (wall time relative to the
+reference, each error's mean and seed spread), the Pareto plot (error against run time, the
+non-dominated variants joined) and the verdict on the defaults (issue 8: at most 2 % error on
+the peak strength and on the CBR reading at 10 x less run time or better). The page, the
+figure and a Markdown table for ``BENCHMARKS.md`` come from one call, :func:`benchmark_report`.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from gcrflow.analysis.figures import _new_figure
+from gcrflow.io.benchmark import ERROR_QUANTITIES, PEAK_WINDOW, QUANTITIES, REFERENCE
+from gcrflow.report.study import Report, _png, report_environment
+
+__all__ = ["ACCURACY_GOAL", "SPEEDUP_GOAL", "BenchmarkSummary", "benchmark_summary",
+           "pareto_front", "benchmark_report"]
+
+#: the issue's bar for the defaults: relative error at most this on the headline quantities
+ACCURACY_GOAL = 0.02
+#: ... at this many times less run time than the reference, or better
+SPEEDUP_GOAL = 10.0
+#: the headline quantity of each test (the Pareto plot's error axis) and its label
+HEADLINE = {"biaxial": ("smoothed_peak_deviator_stress",
+                        f"peak deviator stress (mean over {100 * PEAK_WINDOW:g} % strain)"),
+            "cbr": ("pressure_2_54", "bearing pressure at 2.54 mm")}
+#: the column labels of the tables
+LABELS = {"peak_deviator_stress": "q_peak", "smoothed_peak_deviator_stress": "q_peak smoothed",
+          "peak_friction_angle": "phi_peak", "fabric_a_peak": "a at peak",
+          "pressure_2_54": "p(2.54 mm)"}
+#: the error columns of each test
+TEST_ERRORS = {test: [q for q in ERROR_QUANTITIES if (QUANTITIES[q][0] == "cbr") == (test == "cbr")]
+               for test in HEADLINE}
+
+
+@dataclass
+class BenchmarkSummary:
+    """Per variant: its knob and base, the seeds that finished, per test the mean wall time
+    (s) and mean time relative to the reference, per error quantity the mean and the sample
+    standard deviation over seeds, and whether it lies on each test's Pareto front."""
+
+    table: pd.DataFrame
+    verdict: dict
+
+
+def _mean_std(values: np.ndarray) -> tuple[float, float]:
+    ok = values[np.isfinite(values)]
+    if ok.size == 0:
+        return math.nan, math.nan
+    return float(ok.mean()), float(ok.std(ddof=1)) if ok.size > 1 else math.nan
+
+
+def pareto_front(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
+    """Which points are non-dominated (no other point at most as slow and as wrong, and
+    better in one); NaN points never are."""
+    times, errors = np.asarray(times, float), np.asarray(errors, float)
+    ok = np.isfinite(times) & np.isfinite(errors)
+    front = np.zeros(times.shape, bool)
+    for i in np.flatnonzero(ok):
+        others = ok.copy()
+        others[i] = False
+        dominated = (others & (times <= times[i]) & (errors <= errors[i])
+                     & ((times < times[i]) | (errors < errors[i])))
+        front[i] = not dominated.any()
+    return front
+
+
+def benchmark_summary(ds: xr.Dataset) -> BenchmarkSummary:
+    """The per-variant table and the verdict on the ``default`` variant (module notes)."""
+    rows = []
+    reference = list(ds["variant"].values).index(REFERENCE)
+    for i, variant in enumerate(ds["variant"].values):
+        row = {"variant": str(variant), "knob": str(ds["knob"].values[i]),
+               "base": str(ds["base"].values[i]),
+               "seeds": int(np.count_nonzero(ds["failure"].values[i] == ""))}
+        for test in HEADLINE:
+            wall = ds[f"{test}_wall_time"].values[i]
+            row[f"{test}_wall_time"] = _mean_std(wall)[0]
+            row[f"{test}_time_ratio"] = _mean_std(1.0 / ds[f"speedup_{test}"].values[i])[0]
+            row[f"{test}_particles"] = _mean_std(ds[f"{test}_particles"].values[i])[0]
+            work = ds[f"{test}_steps"].values * ds[f"{test}_particles"].values
+            row[f"{test}_work_ratio"] = _mean_std(work[i] / work[reference])[0]
+        for name in ERROR_QUANTITIES:
+            mean, std = _mean_std(ds[f"error_{name}"].values[i])
+            row[f"{name}_error"], row[f"{name}_spread"] = mean, std
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    for test, (name, _) in HEADLINE.items():
+        table[f"{test}_front"] = pareto_front(table[f"{test}_time_ratio"].values,
+                                              np.abs(table[f"{name}_error"].values))
+    verdict = {}
+    if "default" in set(table["variant"]):
+        d = table.set_index("variant").loc["default"]
+        for test, (name, label) in HEADLINE.items():
+            speedup = 1.0 / d[f"{test}_time_ratio"]
+            error = d[f"{name}_error"]
+            verdict[test] = {"quantity": label, "speedup": speedup, "error": error,
+                             "spread": d[f"{name}_spread"],
+                             "meets": bool(abs(error) <= ACCURACY_GOAL
+                                           and speedup >= SPEEDUP_GOAL)}
+    return BenchmarkSummary(table=table, verdict=verdict)
+
+
+def _pareto_figure(summary: BenchmarkSummary):
+    table = summary.table
+    fig = _new_figure((11.0, 4.6))
+    for k, (test, (name, label)) in enumerate(HEADLINE.items()):
+        ax = fig.add_subplot(1, 2, k + 1)
+        x = table[f"{test}_time_ratio"].values
+        y = 100.0 * np.abs(table[f"{name}_error"].values)
+        err = 100.0 * table[f"{name}_spread"].values
+        ok = np.isfinite(x) & np.isfinite(y)
+        for knob in dict.fromkeys(table["knob"]):
+            sel = ok & (table["knob"].values == knob)
+            if sel.any():
+                ax.errorbar(x[sel], y[sel], yerr=np.nan_to_num(err[sel]), fmt="o", ms=5,
+                            capsize=3, label=knob)
+        front = table[f"{test}_front"].values & ok
+        order = np.argsort(x[front])
+        ax.plot(x[front][order], y[front][order], "k--", lw=0.8, label="Pareto front")
+        for xi, yi, name_i in zip(x[ok], y[ok], table["variant"].values[ok], strict=True):
+            ax.annotate(name_i, (xi, yi), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+        ax.axhline(100 * ACCURACY_GOAL, color="tab:red", lw=0.8, ls=":")
+        ax.axvline(1.0 / SPEEDUP_GOAL, color="tab:red", lw=0.8, ls=":")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"{test} wall time / reference's")
+        ax.set_ylabel(f"|error| of the {label} (%)")
+        ax.set_title(f"{test}: mean over seeds, bars: seed spread")
+        ax.grid(True, which="both", alpha=0.3)
+        if k == 0:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _fmt(value: float, fmt: str) -> str:
+    return "-" if value is None or not math.isfinite(value) else fmt.format(value)
+
+
+def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
+    """The summary table as Markdown (for BENCHMARKS.md), errors in percent as mean +- seed
+    spread; "work": engine steps x particles, the machine-independent cost."""
+    head = ["variant", "knob", "seeds", "biaxial time (s)", "/ ref", "work / ref", *[
+        f"{LABELS[n]} error %" for n in TEST_ERRORS["biaxial"]], "CBR time (s)", "/ ref",
+        "work / ref", *[f"{LABELS[n]} error %" for n in TEST_ERRORS["cbr"]],
+        "front (biaxial / CBR)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in summary.table.iterrows():
+        def err(name, r=r):
+            return (f"{_fmt(100 * r[f'{name}_error'], '{:+.2f}')} +- "
+                    f"{_fmt(100 * r[f'{name}_spread'], '{:.2f}')}")
+        cells = [r["variant"], r["knob"], str(r["seeds"]),
+                 _fmt(r["biaxial_wall_time"], "{:.1f}"),
+                 _fmt(r["biaxial_time_ratio"], "{:.3f}"), _fmt(r["biaxial_work_ratio"], "{:.3f}"),
+                 *[err(n) for n in TEST_ERRORS["biaxial"]],
+                 _fmt(r["cbr_wall_time"], "{:.1f}"), _fmt(r["cbr_time_ratio"], "{:.3f}"),
+                 _fmt(r["cbr_work_ratio"], "{:.3f}"),
+                 *[err(n) for n in TEST_ERRORS["cbr"]],
+                 f"{'yes' if r['biaxial_front'] else 'no'} / {'yes' if r['cbr_front'] else 'no'}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    for test, v in summary.verdict.items():
+        lines.append("")
+        lines.append(f"Defaults, {test}: {_fmt(v['speedup'], '{:.1f}')} x faster than the "
+                     f"reference, {v['quantity']} error {_fmt(100 * v['error'], '{:+.2f}')} +- "
+                     f"{_fmt(100 * v['spread'], '{:.2f}')} %: "
+                     f"{'meets' if v['meets'] else 'misses'} the goal (<= "
+                     f"{100 * ACCURACY_GOAL:g} % at >= {SPEEDUP_GOAL:g} x).")
+    return "\n".join(lines) + "\n"
+
+
+def benchmark_report(ds: xr.Dataset, *, source: str = "results/benchmark.nc"
+                     ) -> tuple[Report, str]:
+    """The page (with the Pareto plot embedded) and the Markdown table of the benchmark
+    dataset ``ds``, read from ``source``."""
+    if REFERENCE not in list(ds["variant"].values):
+        raise ValueError(f"{source}: no {REFERENCE!r} variant")
+    summary = benchmark_summary(ds)
+    png = _png(_pareto_figure(summary))
+    markdown = _markdown(summary, ds)
+    failures = [(str(v), int(s), str(ds["failure"].sel(variant=v, seed=s).values))
+                for v in ds["variant"].values for s in ds["seed"].values
+                if str(ds["failure"].sel(variant=v, seed=s).values)]
+    html = report_environment().get_template("benchmark.html.j2").render(
+        attrs=ds.attrs, table=summary.table.to_dict("records"), verdict=summary.verdict,
+        errors=TEST_ERRORS, labels=LABELS, image="data:image/png;base64,"
+        + base64.b64encode(png).decode(), failures=failures, source=source,
+        seeds=[int(s) for s in ds["seed"].values], settings=dict(zip(
+            map(str, ds["variant"].values), map(str, ds["settings"].values), strict=True)),
+        goal=100 * ACCURACY_GOAL, speedup_goal=SPEEDUP_GOAL)
+    return Report(html=html, figures={"pareto": png}), markdown
