@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 import xarray as xr
-from lab_helpers import BIAXIAL_SAMPLE, sets
+from lab_helpers import sets
 
 from gcrflow import cli
 from gcrflow.lab.biaxial import BIAXIAL_ATTRS, BIAXIAL_SERIES
@@ -124,18 +124,21 @@ def test_mobilized_friction_of_disks_in_the_known_range(test_run):
     assert ds["volumetric_strain"].values[-1] < 0
 
 
+#: a dense specimen of the test's disks: 521 disks at porosity 0.195 (0.19 in the 30 x 60 mm
+#: box of lab_helpers.BIAXIAL_SAMPLE is out of reach for some seeds: the walls' loosening)
+DENSE_SAMPLE = ["sample.width=0.04", "sample.height=0.08", "sample.base_diameter=0.0025",
+                "prep.target_porosity=0.195"]
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="open (issue 6): the peak of a dense 2D disk packing is "
-                   "about 20 to 26 degrees; on this 290-disk specimen one sample's peak is "
-                   "noise: with the stiffness-scaled preparation (2026-12-21) seeds 0-4 gave "
-                   "22.7, 17.8, 18.7, 18.5, 17.9 (the mean of seeds 1-4 18.2; 19.9 before: "
-                   "17.2, 20.6, 20.8, 20.9), and the default 2,247-disk specimen gave 18.7 "
-                   "with the earlier preparation")
 def test_peak_friction_of_dense_disks_in_the_known_range(tmp_path):
+    # the peak of a dense 2D disk packing (mu = 0.5) is about 20 to 26 degrees; measured
+    # (2026-12-21): seeds 1-4 21.7, 20.9, 24.2, 23.2 (mean 22.5). The medium-dense test sample
+    # (porosity 0.21) gave 22.7, 17.8, 18.7, 18.5, 17.9 on seeds 0-4: not dense, below the band
     peaks = []
     for seed in (1, 2, 3, 4):
         sample, out = tmp_path / f"sample{seed}.nc", tmp_path / f"biaxial{seed}.nc"
-        assert cli.main(["-q", "prepare", *sets([*BIAXIAL_SAMPLE, f"seed={seed}"]),
+        assert cli.main(["-q", "prepare", *sets([*DENSE_SAMPLE, f"seed={seed}"]),
                          "--out", str(sample)]) == 0
         assert run_biaxial(str(sample), out) == 0
         with xr.open_dataset(out) as ds:
