@@ -233,51 +233,39 @@ PEAK_WINDOW = 0.005
 TIMED = ("biaxial", "cbr")
 
 
-def _open_result(path: Path) -> xr.Dataset | None:
-    """The dataset at ``path`` loaded, or None for a failure dataset; a missing or unreadable
-    file is an error naming it."""
-    from gcrflow.io.failure import read_failure
+def _open_result(path: Path) -> tuple[xr.Dataset | None, str]:
+    """The dataset at ``path`` loaded and ``""``, or None and its error for a failure dataset
+    (``gcrflow guard``); a missing or unreadable file is an error naming it."""
+    from gcrflow.io.failure import FAILED
 
     if not path.is_file():
         raise BenchmarkError(f"{path}: no such file (the benchmark's stages have not all "
                              f"finished)")
     try:
-        if read_failure(path) is not None:
-            return None
         with xr.open_dataset(path) as ds:
-            return ds.load()
+            ds = ds.load()
     except (OSError, ValueError) as exc:
         raise BenchmarkError(f"{path}: not a readable NetCDF file ({exc})") from None
+    if ds.attrs.get("status") == FAILED:
+        return None, str(ds.attrs.get("error", ""))
+    return ds, ""
 
 
-def _attr(ds: xr.Dataset | None, name: str) -> float:
-    if ds is None:
-        return math.nan
-    try:
-        return float(np.asarray(ds.attrs.get(name, math.nan)).ravel()[0])
-    except (TypeError, ValueError, IndexError):
-        return math.nan
-
-
-def _pressure_2_54(ds: xr.Dataset | None) -> float:
+def _pressure_2_54(ds: xr.Dataset) -> float:
     """The bearing pressure at 2.54 mm of a CBR output, uncorrected: the mean of its curve
     over the test's reading window (what the ASTM reading is before the origin shift)."""
     from gcrflow.lab.cbr import mean_pressure
 
-    if ds is None:
-        return math.nan
     config = json.loads(ds.attrs["config_json"])
     return mean_pressure(ds["penetration"].values, ds["piston_pressure"].values, 0.00254,
                          float(config["cbr"]["reading_window"]))
 
 
-def _smoothed_peak(ds: xr.Dataset | None) -> float:
+def _smoothed_peak(ds: xr.Dataset) -> float:
     """The largest mean of the deviator stress over :data:`PEAK_WINDOW` of axial strain (the
     window centred on each recorded strain), from a biaxial output's series."""
     from gcrflow.lab.cbr import mean_pressure  # the window mean of a piecewise-linear curve
 
-    if ds is None:
-        return math.nan
     strain, q = ds["axial_strain"].values, ds["deviator_stress"].values
     keep = np.concatenate(([True], np.diff(strain) > 0))
     strain, q = strain[keep], q[keep]
@@ -294,7 +282,7 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
     :data:`ERROR_QUANTITIES` against the reference variant on the same seed; ``speedup_<test>``,
     the reference's wall time over the variant's. A failed stage leaves NaN and its error in
     ``failure`` (empty: none)."""
-    from gcrflow.io.failure import read_failure
+    from gcrflow.io.merge import _attr  # an attribute as a float, NaN when absent
     from gcrflow.io.provenance import provenance_attrs
 
     started = time.perf_counter()
@@ -304,30 +292,32 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
     for test in TIMED:
         for what in ("wall_time", "steps", "particles"):
             values[f"{test}_{what}"] = np.full(shape, np.nan)
+    computed = {"pressure_2_54": _pressure_2_54, "smoothed_peak": _smoothed_peak}
     failure = np.full(shape, "", dtype=object)
     inputs = []
     for i, variant in enumerate(variants):
         for j, seed in enumerate(seeds):
-            files = variant_files(root, variant, seed)
             opened = {}
-            for role, path in files.items():
+            for role, path in variant_files(root, variant, seed).items():
                 if role == "biaxial_state_peak":
                     continue
                 inputs.append(str(path))
-                opened[role] = _open_result(path)
-                if opened[role] is None and not failure[i, j]:
-                    info = read_failure(path) or {}
-                    failure[i, j] = f"{role}: {info.get('error', 'failed')}"
+                ds, error = _open_result(path)
+                if ds is not None:
+                    opened[role] = ds
+                elif not failure[i, j]:
+                    failure[i, j] = f"{role}: {error}"
+            # a failed stage's values stay NaN
             for name, (role, source, _, _) in QUANTITIES.items():
-                ds = opened[role]
-                computed = {"pressure_2_54": _pressure_2_54, "smoothed_peak": _smoothed_peak}
-                values[name][i, j] = (computed[source](ds) if source in computed
-                                      else _attr(ds, source))
+                if role in opened:
+                    ds = opened[role]
+                    values[name][i, j] = (computed[source](ds) if source in computed
+                                          else _attr(ds, source))
             for test in TIMED:
-                ds = opened[test]
-                values[f"{test}_wall_time"][i, j] = _attr(ds, "wall_time_s")
-                values[f"{test}_steps"][i, j] = _attr(ds, "steps")
-                values[f"{test}_particles"][i, j] = _attr(ds, "particles")
+                if test in opened:
+                    for what, attr in (("wall_time", "wall_time_s"), ("steps", "steps"),
+                                       ("particles", "particles")):
+                        values[f"{test}_{what}"][i, j] = _attr(opened[test], attr)
     ref = variants.index(REFERENCE)
     data = {}
     for name, (_, _, units, long_name) in QUANTITIES.items():

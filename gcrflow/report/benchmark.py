@@ -76,6 +76,9 @@ def benchmark_summary(ds: xr.Dataset) -> BenchmarkSummary:
     """The per-variant table and the verdict on the ``default`` variant (module notes)."""
     rows = []
     reference = list(ds["variant"].values).index(REFERENCE)
+    work = {test: ds[f"{test}_steps"].values * ds[f"{test}_particles"].values
+            for test in HEADLINE}
+    work_ratio = {test: w / w[reference] for test, w in work.items()}
     for i, variant in enumerate(ds["variant"].values):
         row = {"variant": str(variant), "knob": str(ds["knob"].values[i]),
                "base": str(ds["base"].values[i]),
@@ -85,8 +88,7 @@ def benchmark_summary(ds: xr.Dataset) -> BenchmarkSummary:
             row[f"{test}_wall_time"] = _mean_std(wall)[0]
             row[f"{test}_time_ratio"] = _mean_std(1.0 / ds[f"speedup_{test}"].values[i])[0]
             row[f"{test}_particles"] = _mean_std(ds[f"{test}_particles"].values[i])[0]
-            work = ds[f"{test}_steps"].values * ds[f"{test}_particles"].values
-            row[f"{test}_work_ratio"] = _mean_std(work[i] / work[reference])[0]
+            row[f"{test}_work_ratio"] = _mean_std(work_ratio[test][i])[0]
         for name in ERROR_QUANTITIES:
             mean, std = _mean_std(ds[f"error_{name}"].values[i])
             row[f"{name}_error"], row[f"{name}_spread"] = mean, std
