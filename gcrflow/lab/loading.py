@@ -37,6 +37,7 @@ __all__ = [
     "series_dataset",
     "chunk_skin",
     "servo_gain",
+    "bounded_integral",
     "servo_integrate",
     "servo_wall",
     "state_dataset",
@@ -186,24 +187,33 @@ SERVO_INTEGRAL_BAND = 1.0
 SERVO_INTEGRAL_LIMIT = 1.0
 
 
+def bounded_integral(bias: float, error: float, share: float, target: float, *,
+                     band: float, limit: float) -> float:
+    """The integral term ``bias`` after adding ``share`` of ``error``, with anti-windup:
+    errors of ``band`` times the target or more are left out (a lost contact or a transient
+    is the proportional action's to correct) and the term stays within ``limit`` times the
+    target. The servo walls (:func:`servo_integrate`) and the sample's radius and wall
+    controllers (:mod:`gcrflow.sample.prepare`) integrate through it."""
+    if abs(error) >= band * abs(target):
+        return bias
+    bound = limit * abs(target)
+    return float(np.clip(bias + share * error, -bound, bound))
+
+
 def servo_integrate(state: LoadingState, result: RunResult, integral: float) -> None:
     """Integral action at the chunk level: add ``integral`` times each servo wall's force
     error to its target. A proportional servo following a moving boundary lags by a steady
-    force error (speed / gain); this removes it. Errors of :data:`SERVO_INTEGRAL_BAND` times
-    the target or more are not integrated and the correction is bounded by
-    :data:`SERVO_INTEGRAL_LIMIT` times the target (anti-windup)."""
+    force error (speed / gain); this removes it, through :func:`bounded_integral` with
+    :data:`SERVO_INTEGRAL_BAND` and :data:`SERVO_INTEGRAL_LIMIT` (anti-windup)."""
     force = wall_normal_forces(result)
     for w in np.flatnonzero(result.scene.walls.servo):
         target = state.marks.get(f"servo_target_{w}")
         if target is None:
             continue
-        error = target - force[w]
-        if abs(error) >= SERVO_INTEGRAL_BAND * abs(target):
-            continue
         key = f"servo_bias_{w}"
-        limit = SERVO_INTEGRAL_LIMIT * abs(target)
-        state.marks[key] = float(np.clip(state.marks.get(key, 0.0) + integral * error,
-                                         -limit, limit))
+        state.marks[key] = bounded_integral(state.marks.get(key, 0.0), target - force[w],
+                                            integral, target, band=SERVO_INTEGRAL_BAND,
+                                            limit=SERVO_INTEGRAL_LIMIT)
 
 
 # --------------------------------------------------------------------------------------------

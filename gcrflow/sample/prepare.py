@@ -77,7 +77,7 @@ from gcrflow.engine import run
 from gcrflow.engine.state import Material, Scene, Walls
 from gcrflow.io.checkpoint import Checkpoint
 from gcrflow.io.progress import Progress
-from gcrflow.lab.loading import specimen_box
+from gcrflow.lab.loading import bounded_integral, specimen_box
 
 __all__ = ["PrepareError", "PrepareLoop", "prepare", "requested_diameters", "wall_stresses"]
 
@@ -243,7 +243,7 @@ UNJAMMED_SHARE = 0.1
 #: a bound of 1 left the stress at ~600 Pa; unbounded, a 31 kPa jam overshoot of 225 disks
 #: wound it to -6 kPa, which then shrank the collapsed packing for hundreds of chunks
 INTEGRAL_LIMIT = 10.0
-#: errors larger than this many times prep.stress are not integrated: a transient (a jam's
+#: errors of this many times prep.stress or more are not integrated: a transient (a jam's
 #: overshoot, the stress jump at the switch to the test's stiffness) would wind the integral
 #: up against the creep it is there for (7,899 disks at d = 1.6 mm: the switch's 8.8 kPa left
 #: it at -1.9 kPa, which shrank the packing on past the target until it collapsed)
@@ -279,17 +279,15 @@ def _packing_stiffness(result) -> tuple[np.ndarray, float]:
 
 def _integrate(bias: float, error: float, share: float, target: float, step: float,
                cap: float) -> float:
-    """The integral term ``bias`` (Pa) after adding ``share`` of ``error``, bounded by
-    :data:`INTEGRAL_LIMIT` x ``target`` (Pa), unless the controller's ``step`` is at its
-    ``cap`` with the error pushing it further (no wind-up there; an error the other way
-    still unwinds it) or the error is beyond :data:`INTEGRAL_BAND` x ``target`` (a
-    transient)."""
+    """The integral term ``bias`` (Pa) after adding ``share`` of ``error``
+    (:func:`~gcrflow.lab.loading.bounded_integral` within :data:`INTEGRAL_LIMIT` x ``target``
+    (Pa), errors from :data:`INTEGRAL_BAND` x ``target`` on left out as transients), unless
+    the controller's ``step`` is at its ``cap`` with the error pushing it further (no wind-up
+    there; an error the other way still unwinds it)."""
     if abs(step) > cap and (step > 0.0) == (error > 0.0):
         return bias
-    if abs(error) > INTEGRAL_BAND * target:
-        return bias
-    limit = INTEGRAL_LIMIT * target
-    return float(np.clip(bias + share * error, -limit, limit))
+    return bounded_integral(bias, error, share, target, band=INTEGRAL_BAND,
+                            limit=INTEGRAL_LIMIT)
 
 
 def _growth_control(k_growth: float, error: float, st: PrepareLoop, *, gain: float,

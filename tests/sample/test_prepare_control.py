@@ -85,14 +85,16 @@ def test_growth_is_capped_without_wind_up_and_its_integral_bounded(lattice):
     # error cannot build a bias that outlives it (225 disks: a 31 kPa jam overshoot then
     # shrank the collapsed packing at the cap for 400 chunks)
     st = PrepareLoop()
-    for _ in range(round(2 * INTEGRAL_LIMIT / GROWTH_INTEGRAL)):
-        _growth_control(k_growth, -INTEGRAL_BAND * target, st, gain=1.0, cap=1.0,
+    for _ in range(round(3 * INTEGRAL_LIMIT / GROWTH_INTEGRAL)):
+        _growth_control(k_growth, -0.9 * INTEGRAL_BAND * target, st, gain=1.0, cap=1.0,
                         target=target)
     assert st.growth_bias == -limit
-    # an error beyond the band (a transient: a jam's overshoot, the switch to the test's
+    # an error of the band or beyond (a transient: a jam's overshoot, the switch to the test's
     # stiffness) is not integrated at all, though the proportional step takes it
     st = PrepareLoop()
     shrink = _growth_control(k_growth, -3.0 * target, st, gain=1.0, cap=1.0, target=target)
+    assert st.growth_bias == 0.0
+    _growth_control(k_growth, -INTEGRAL_BAND * target, st, gain=1.0, cap=1.0, target=target)
     assert st.growth_bias == 0.0
     assert shrink == pytest.approx(-3.0 * target * (1.0 + GROWTH_INTEGRAL) / k_growth)
     # nothing loaded: the cap towards a jam, nothing if above the stress
