@@ -14,8 +14,10 @@ study:                   # what `snakemake` runs (docs/workflow.md)
   report_run: 0          # run whose states the report's roses and force-chain maps show
   calibrate_run: null    # run the calibrate rule uses; null: first with bs_ratio 6, friction 0.5
 benchmark:               # run time against error: `snakemake --cores 2 benchmark` (docs/workflow.md)
-  table: null            # variant table; null: params/benchmark.tsv
+  name: benchmark        # results/<name>/, results/<name>.nc, reports/<name>.{html,md}
+  table: null            # variant table; null: params/<name>.tsv
   seeds: [1, 2, 3]       # every variant on the samples of each seed
+  tests: [biaxial, cbr]  # the tests each variant runs
   settings:              # every benchmark stage, before the variant's keys
     sample.base_diameter: 0.003
     prep.target_porosity: 0.22

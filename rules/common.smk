@@ -129,13 +129,15 @@ def test_sample(geometry):
 
 # ---- the run-time-against-error benchmark (rules/benchmark.smk, gcrflow.io.benchmark)
 
-BENCHMARK = "results/benchmark"
-BENCHMARK_NC = "results/benchmark.nc"
-BENCHMARK_HTML = "reports/benchmark.html"
-BENCHMARK_MD = "reports/benchmark.md"
+BENCHMARK_NAME = config["benchmark"]["name"]
+BENCHMARK = f"results/{BENCHMARK_NAME}"
+BENCHMARK_NC = f"results/{BENCHMARK_NAME}.nc"
+BENCHMARK_HTML = f"reports/{BENCHMARK_NAME}.html"
+BENCHMARK_MD = f"reports/{BENCHMARK_NAME}.md"
 BENCHMARK_TABLE = config["benchmark"]["table"] or os.path.join(
-    workflow.basedir, "params", "benchmark.tsv")
+    workflow.basedir, "params", f"{BENCHMARK_NAME}.tsv")
 BENCHMARK_SEEDS = [int(s) for s in config["benchmark"]["seeds"]]
+BENCHMARK_TESTS = list(config["benchmark"]["tests"])
 BENCHMARK_SETTINGS = config["benchmark"]["settings"]
 VARIANT_RUN = f"{BENCHMARK}/runs/{{variant}}/seed{{seed}}"
 
@@ -173,4 +175,4 @@ def benchmark_files(wildcards=None):
     """Every variant's files for every seed (what the merge reads)."""
     table = benchmark_table()
     return [str(p) for v in table.variants for s in BENCHMARK_SEEDS
-            for p in variant_files(BENCHMARK, v, s).values()]
+            for p in variant_files(BENCHMARK, v, s, BENCHMARK_TESTS).values()]

@@ -39,6 +39,7 @@ __all__ = [
     "stage_overrides",
     "sample_id",
     "sample_file",
+    "TEST_ROLES",
     "variant_files",
     "QUANTITIES",
     "ERROR_QUANTITIES",
@@ -191,12 +192,18 @@ def sample_file(root: str | os.PathLike, sample: str, geometry: str, seed: int) 
     return Path(root) / "samples" / sample / f"{geometry}_seed{int(seed)}.nc"
 
 
-def variant_files(root: str | os.PathLike, variant: str, seed: int) -> dict[str, Path]:
-    """The files of one variant and seed, by role: ``biaxial``, ``biaxial_state_peak``,
-    ``analyze_biaxial_peak``, ``cbr``."""
+#: the tests a variant can run (``benchmark.tests``) and the files each writes, by role
+TEST_ROLES = {"biaxial": ("biaxial", "biaxial_state_peak", "analyze_biaxial_peak"),
+              "cbr": ("cbr",)}
+
+
+def variant_files(root: str | os.PathLike, variant: str, seed: int,
+                  tests: tuple[str, ...] | list[str] = tuple(TEST_ROLES)) -> dict[str, Path]:
+    """The files of one variant and seed for ``tests`` (:data:`TEST_ROLES`), by role:
+    ``biaxial``, ``biaxial_state_peak``, ``analyze_biaxial_peak``, ``cbr``."""
     run = Path(root) / "runs" / variant / f"seed{int(seed)}"
-    roles = ("biaxial", "biaxial_state_peak", "analyze_biaxial_peak", "cbr")
-    return {role: run / f"{role}.nc" for role in roles}
+    return {role: run / f"{role}.nc" for test in TEST_ROLES if test in tests
+            for role in TEST_ROLES[test]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -230,7 +237,7 @@ ERROR_QUANTITIES = ("peak_deviator_stress", "smoothed_peak_deviator_stress",
 #: row of a small specimen's series is one draw of its stick-slip noise (+-20 % at 548 disks)
 PEAK_WINDOW = 0.005
 #: the tests whose run time is recorded, by role
-TIMED = ("biaxial", "cbr")
+TIMED = tuple(TEST_ROLES)
 
 
 def _open_result(path: Path) -> tuple[xr.Dataset | None, str]:
@@ -281,12 +288,13 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
     steps and particles; the :data:`QUANTITIES`; ``error_<q>``, the relative error of each
     :data:`ERROR_QUANTITIES` against the reference variant on the same seed; ``speedup_<test>``,
     the reference's wall time over the variant's. A failed stage leaves NaN and its error in
-    ``failure`` (empty: none)."""
+    ``failure`` (empty: none). Tests not in ``benchmark.tests`` are not read: NaN."""
     from gcrflow.io.merge import _attr  # an attribute as a float, NaN when absent
     from gcrflow.io.provenance import provenance_attrs
 
     started = time.perf_counter()
     variants, seeds = table.variants, [int(s) for s in config["benchmark"]["seeds"]]
+    tests = [t for t in TEST_ROLES if t in config["benchmark"].get("tests", TIMED)]
     shape = (len(variants), len(seeds))
     values = {name: np.full(shape, np.nan) for name in QUANTITIES}
     for test in TIMED:
@@ -298,7 +306,7 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
     for i, variant in enumerate(variants):
         for j, seed in enumerate(seeds):
             opened = {}
-            for role, path in variant_files(root, variant, seed).items():
+            for role, path in variant_files(root, variant, seed, tests).items():
                 if role == "biaxial_state_peak":
                     continue
                 inputs.append(str(path))
@@ -350,8 +358,9 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
     ds.attrs.update(provenance_attrs(
         command, config, int(config["seed"]), [*(sources or []), *inputs],
         time.perf_counter() - started, 0, title="gcrflow benchmark: run time against error",
-        summary="Biaxial and CBR tests of every variant of the benchmark table on the "
+        summary=f"{' and '.join(tests)} tests of every variant of the benchmark table on the "
                 "samples of each seed; errors against the reference variant."))
     ds.attrs["reference"] = REFERENCE
+    ds.attrs["tests"] = " ".join(tests)
     ds.attrs["failed"] = int(np.count_nonzero(failure != ""))
     return ds

@@ -20,13 +20,17 @@ from gcrflow.analysis.figures import _new_figure
 from gcrflow.io.benchmark import ERROR_QUANTITIES, PEAK_WINDOW, QUANTITIES, REFERENCE
 from gcrflow.report.study import Report, _png, report_environment
 
-__all__ = ["ACCURACY_GOAL", "SPEEDUP_GOAL", "BenchmarkSummary", "benchmark_summary",
-           "pareto_front", "benchmark_report"]
+__all__ = ["ACCURACY_GOAL", "SPEEDUP_GOAL", "INTERVAL_Z", "BenchmarkSummary",
+           "benchmark_summary", "benchmark_tests", "pareto_front", "benchmark_report"]
 
 #: the issue's bar for the defaults: relative error at most this on the headline quantities
 ACCURACY_GOAL = 0.02
 #: ... at this many times less run time than the reference, or better
 SPEEDUP_GOAL = 10.0
+#: the verdict's interval: the mean error +- this many standard errors (std / sqrt(seeds));
+#: "meets" needs all of it within the goal, "misses" all of it outside (or the speed missed),
+#: else the benchmark does not resolve the goal
+INTERVAL_Z = 2.0
 #: the headline quantity of each test (the Pareto plot's error axis) and its label
 HEADLINE = {"biaxial": ("smoothed_peak_deviator_stress",
                         f"peak deviator stress (mean over {100 * PEAK_WINDOW:g} % strain)"),
@@ -43,11 +47,14 @@ TEST_ERRORS = {test: [q for q in ERROR_QUANTITIES if (QUANTITIES[q][0] == "cbr")
 @dataclass
 class BenchmarkSummary:
     """Per variant: its knob and base, the seeds that finished, per test the mean wall time
-    (s) and mean time relative to the reference, per error quantity the mean and the sample
-    standard deviation over seeds, and whether it lies on each test's Pareto front."""
+    (s) and mean time relative to the reference, per error quantity the mean, the sample
+    standard deviation over seeds (``_spread``) and the standard error of the mean
+    (``_stderr``), and whether it lies on each test's Pareto front; ``tests``: the tests the
+    benchmark ran."""
 
     table: pd.DataFrame
     verdict: dict
+    tests: tuple[str, ...] = tuple(HEADLINE)
 
 
 def _mean_std(values: np.ndarray) -> tuple[float, float]:
@@ -55,6 +62,27 @@ def _mean_std(values: np.ndarray) -> tuple[float, float]:
     if ok.size == 0:
         return math.nan, math.nan
     return float(ok.mean()), float(ok.std(ddof=1)) if ok.size > 1 else math.nan
+
+
+def _outcome(error: float, stderr: float, speedup: float) -> str:
+    """``meets``, ``misses`` or ``not resolved``: the goal against the interval
+    error +- :data:`INTERVAL_Z` standard errors (module notes)."""
+    if not (math.isfinite(error) and math.isfinite(speedup)):
+        return "not resolved"
+    if speedup < SPEEDUP_GOAL:
+        return "misses"
+    half = INTERVAL_Z * stderr if math.isfinite(stderr) else math.inf
+    if abs(error) + half <= ACCURACY_GOAL:
+        return "meets"
+    if abs(error) - half > ACCURACY_GOAL:
+        return "misses"
+    return "not resolved"
+
+
+def benchmark_tests(ds: xr.Dataset) -> tuple[str, ...]:
+    """The tests the benchmark dataset ``ds`` ran (its ``tests`` attribute; both before)."""
+    named = str(ds.attrs.get("tests", " ".join(HEADLINE))).split()
+    return tuple(t for t in HEADLINE if t in named)
 
 
 def pareto_front(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
@@ -90,31 +118,38 @@ def benchmark_summary(ds: xr.Dataset) -> BenchmarkSummary:
             row[f"{test}_particles"] = _mean_std(ds[f"{test}_particles"].values[i])[0]
             row[f"{test}_work_ratio"] = _mean_std(work_ratio[test][i])[0]
         for name in ERROR_QUANTITIES:
-            mean, std = _mean_std(ds[f"error_{name}"].values[i])
+            errors = ds[f"error_{name}"].values[i]
+            mean, std = _mean_std(errors)
             row[f"{name}_error"], row[f"{name}_spread"] = mean, std
+            finite = np.count_nonzero(np.isfinite(errors))
+            row[f"{name}_stderr"] = std / math.sqrt(finite) if finite else math.nan
         rows.append(row)
     table = pd.DataFrame(rows)
     for test, (name, _) in HEADLINE.items():
         table[f"{test}_front"] = pareto_front(table[f"{test}_time_ratio"].values,
                                               np.abs(table[f"{name}_error"].values))
     verdict = {}
+    tests = benchmark_tests(ds)
     if "default" in set(table["variant"]):
         d = table.set_index("variant").loc["default"]
-        for test, (name, label) in HEADLINE.items():
+        for test in tests:
+            name, label = HEADLINE[test]
             speedup = 1.0 / d[f"{test}_time_ratio"]
-            error = d[f"{name}_error"]
+            error, stderr = d[f"{name}_error"], d[f"{name}_stderr"]
+            outcome = _outcome(error, stderr, speedup)
             verdict[test] = {"quantity": label, "speedup": speedup, "error": error,
-                             "spread": d[f"{name}_spread"],
-                             "meets": bool(abs(error) <= ACCURACY_GOAL
-                                           and speedup >= SPEEDUP_GOAL)}
-    return BenchmarkSummary(table=table, verdict=verdict)
+                             "spread": d[f"{name}_spread"], "stderr": stderr,
+                             "seeds": int(d["seeds"]), "outcome": outcome,
+                             "meets": outcome == "meets"}
+    return BenchmarkSummary(table=table, verdict=verdict, tests=tests)
 
 
 def _pareto_figure(summary: BenchmarkSummary):
     table = summary.table
-    fig = _new_figure((11.0, 4.6))
-    for k, (test, (name, label)) in enumerate(HEADLINE.items()):
-        ax = fig.add_subplot(1, 2, k + 1)
+    fig = _new_figure((5.5 * len(summary.tests), 4.6))
+    for k, test in enumerate(summary.tests):
+        name, label = HEADLINE[test]
+        ax = fig.add_subplot(1, len(summary.tests), k + 1)
         x = table[f"{test}_time_ratio"].values
         y = 100.0 * np.abs(table[f"{name}_error"].values)
         err = 100.0 * table[f"{name}_spread"].values
@@ -147,6 +182,11 @@ def _fmt(value: float, fmt: str) -> str:
     return "-" if value is None or not math.isfinite(value) else fmt.format(value)
 
 
+def _verdict_words(outcome: str) -> str:
+    return {"meets": "meets the goal", "misses": "misses the goal"}.get(
+        outcome, "does not resolve the goal")
+
+
 def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
     """The summary table as Markdown (for BENCHMARKS.md), errors in percent as mean +- seed
     spread; "work": engine steps x particles, the machine-independent cost."""
@@ -172,9 +212,10 @@ def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
         lines.append("")
         lines.append(f"Defaults, {test}: {_fmt(v['speedup'], '{:.1f}')} x faster than the "
                      f"reference, {v['quantity']} error {_fmt(100 * v['error'], '{:+.2f}')} +- "
-                     f"{_fmt(100 * v['spread'], '{:.2f}')} %: "
-                     f"{'meets' if v['meets'] else 'misses'} the goal (<= "
-                     f"{100 * ACCURACY_GOAL:g} % at >= {SPEEDUP_GOAL:g} x).")
+                     f"{_fmt(100 * v['spread'], '{:.2f}')} % (seed spread; standard error "
+                     f"{_fmt(100 * v['stderr'], '{:.2f}')} % over {v['seeds']} seeds): "
+                     f"{_verdict_words(v['outcome'])} (<= {100 * ACCURACY_GOAL:g} % at >= "
+                     f"{SPEEDUP_GOAL:g} x; the mean +- {INTERVAL_Z:g} standard errors).")
     return "\n".join(lines) + "\n"
 
 
@@ -196,5 +237,6 @@ def benchmark_report(ds: xr.Dataset, *, source: str = "results/benchmark.nc"
         + base64.b64encode(png).decode(), failures=failures, source=source,
         seeds=[int(s) for s in ds["seed"].values], settings=dict(zip(
             map(str, ds["variant"].values), map(str, ds["settings"].values), strict=True)),
-        goal=100 * ACCURACY_GOAL, speedup_goal=SPEEDUP_GOAL)
+        goal=100 * ACCURACY_GOAL, speedup_goal=SPEEDUP_GOAL, interval_z=INTERVAL_Z,
+        tests=summary.tests)
     return Report(html=html, figures={"pareto": png}), markdown

@@ -28,7 +28,15 @@ from gcrflow.io.benchmark import (
 from gcrflow.io.failure import failure_dataset
 from gcrflow.io.provenance import provenance_attrs
 from gcrflow.io.scene import write_dataset
-from gcrflow.report.benchmark import benchmark_summary, pareto_front
+from gcrflow.report.benchmark import (
+    ACCURACY_GOAL,
+    INTERVAL_Z,
+    SPEEDUP_GOAL,
+    _outcome,
+    benchmark_report,
+    benchmark_summary,
+    pareto_front,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 HEADER = "variant\tknob\tbase\tbiaxial.dt_factor\tcbr:cbr.dt_factor\tsample.base_diameter\n"
@@ -172,6 +180,41 @@ def test_merge_refuses_a_missing_file_naming_it(tmp_path):
         merge_benchmark(table, tmp_path / "bench", config)
 
 
+def test_a_benchmark_of_one_test_reads_and_reports_only_it(tmp_path):
+    table = load_benchmark(_table(tmp_path))
+    config = load_config(None, ["benchmark.seeds=[1, 2, 3]", "benchmark.tests=[biaxial]"])
+    _write_runs(tmp_path / "bench", table, [1, 2, 3])
+    for variant in table.variants:  # the CBR test did not run
+        for s in (1, 2, 3):
+            variant_files(tmp_path / "bench", variant, s)["cbr"].unlink()
+    assert set(variant_files(tmp_path, "dt", 1, ["biaxial"])) == {
+        "biaxial", "biaxial_state_peak", "analyze_biaxial_peak"}
+    ds = merge_benchmark(table, tmp_path / "bench", config)
+    assert ds.attrs["tests"] == "biaxial" and ds.attrs["failed"] == 0
+    assert np.isnan(ds["pressure_2_54"]).all() and np.isnan(ds["cbr_wall_time"]).all()
+    np.testing.assert_allclose(ds["error_peak_deviator_stress"].sel(variant="dt"), 0.01)
+    summary = benchmark_summary(ds)
+    assert summary.tests == ("biaxial",) and list(summary.verdict) == ["biaxial"]
+    # the seeds' standard error: errors 0.02 x (1 + 0.1 s) / (1 + 0.1 s) - 1 = 0.02 exactly
+    v = summary.verdict["biaxial"]
+    assert v["error"] == pytest.approx(0.02) and v["seeds"] == 3
+    report, markdown = benchmark_report(ds)
+    assert "Defaults, biaxial" in markdown and "Defaults, cbr" not in markdown
+    assert "data:image/png;base64," in report.html
+
+
+@pytest.mark.parametrize("error, stderr, speedup, outcome", [
+    (0.005, 0.004, 12.0, "meets"),         # 0.5 + 2 x 0.4 = 1.3 % <= 2 %
+    (0.005, 0.010, 12.0, "not resolved"),  # the interval +-2.5 % straddles the goal
+    (-0.05, 0.010, 12.0, "misses"),        # |error| - 2 se = 3 % > 2 %
+    (0.000, 0.001, 5.0, "misses"),         # accurate, but not 10 x faster
+    (0.005, np.nan, 12.0, "not resolved"),  # one seed: no standard error
+])
+def test_the_verdict_judges_the_interval_not_the_mean(error, stderr, speedup, outcome):
+    assert ACCURACY_GOAL == 0.02 and SPEEDUP_GOAL == 10.0 and INTERVAL_Z == 2.0
+    assert _outcome(error, stderr, speedup) == outcome
+
+
 def test_pareto_front():
     times = np.array([1.0, 0.5, 0.5, 0.1, 0.2, np.nan])
     errors = np.array([0.0, 0.01, 0.02, 0.05, 0.05, 0.0])
@@ -221,3 +264,29 @@ def test_the_benchmark_target_runs_every_variant_on_every_seed(tmp_path):
     assert counts["benchmark_analyze"] == n
     assert counts["benchmark_prepare"] == 2 * len(samples) * seeds
     assert counts["benchmark_merge"] == counts["benchmark_report"] == 1
+
+
+def test_the_rate_benchmark_runs_the_biaxial_test_only_under_its_name(tmp_path):
+    """The shipped overlay params/benchmark_rate.yaml: benchmark.name keeps it beside the
+    committed benchmark (its table params/benchmark_rate.tsv), benchmark.tests leaves out the
+    CBR test and its samples."""
+    overlay = ROOT / "params" / "benchmark_rate.yaml"
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
+                           "-d", str(tmp_path), "-n", "--cores", "2", "benchmark",
+                           "--configfile", str(overlay)],
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    config = load_config(overlay)
+    assert config["benchmark"]["tests"] == ["biaxial"]
+    seeds = len(config["benchmark"]["seeds"])
+    table = load_benchmark(ROOT / "params" / "benchmark_rate.tsv")
+    assert table.variants == [REFERENCE, "default"]
+    text = proc.stdout.split("Job stats:", 1)[1]
+    counts = {line.split()[0]: int(line.split()[1]) for line in text.splitlines()
+              if len(line.split()) == 2 and line.split()[1].isdigit()}
+    assert "benchmark_cbr" not in counts
+    assert counts["benchmark_biaxial"] == counts["benchmark_analyze"] == 2 * seeds
+    assert counts["benchmark_prepare"] == seeds  # one biaxial sample per seed, shared
+    assert "reports/benchmark_rate.html" in proc.stdout
+    assert "results/benchmark_rate/runs/" in proc.stdout
+    assert "results/benchmark/" not in proc.stdout
