@@ -230,18 +230,24 @@ def test_clumps_with_tiny_members(ratio, speed, factor):
 @pytest.mark.parametrize("damping", [0.7, 0.0])
 @pytest.mark.parametrize("alpha", [0.1, 1.0, 2.0, 4.0, 32.0])
 def test_servo_gain(alpha, damping):
-    """PFC servo gains G = alpha / (k_w dt): up to 2 the lid holds its target and comes to
-    rest; above, the servo chatters at its speed cap (no guard sees it) but the output stays
-    clean and the lid's force within 5 % of its target."""
+    """PFC servo gains G = alpha / (k_w dt): up to 1 the lid holds its target and comes to
+    rest; at 2 the explicit update F <- F - alpha F_error is neutral (its error changes sign
+    each step at full size), so the lid holds its force on average but need not come to rest
+    (the 2026-12-21 map: 0.07 and 0.32 m/s at the end, before the engine's rounding changed
+    0.5 and 20 mm/s); above, the servo chatters at its speed cap (no guard sees it) but the
+    output stays clean and the lid's force within 5 % of its target."""
     scene = servo_box(alpha, local_damping=damping)
     out = probe(scene, STEPS, dt_factor=0.2)
     _never_garbage(out)
     assert out.status == "stable"
     held = wall_normal_forces(out.result)[2] / scene.walls.servo_force[2]
     lid_speed = abs(out.result.scene.walls.vel[2, 1])
-    if alpha <= 2.0:
+    if alpha <= 1.0:
         assert held == pytest.approx(1.0, abs=2e-3)
         assert lid_speed < 0.1 * scene.walls.servo_vmax[2]
+    elif alpha <= 2.0:
+        assert held == pytest.approx(1.0, abs=0.05)
+        assert lid_speed <= scene.walls.servo_vmax[2] * (1.0 + 1e-12)
     else:
         assert held == pytest.approx(1.0, abs=0.05)
         assert lid_speed == pytest.approx(scene.walls.servo_vmax[2])
