@@ -9,6 +9,7 @@ figure and a Markdown table for ``BENCHMARKS.md`` come from one call, :func:`ben
 from __future__ import annotations
 
 import base64
+import json
 import math
 from dataclasses import dataclass
 
@@ -21,11 +22,13 @@ from gcrflow.io.benchmark import ERROR_QUANTITIES, PEAK_WINDOW, QUANTITIES, REFE
 from gcrflow.report.study import Report, _png, report_environment
 
 __all__ = ["ACCURACY_GOAL", "SPEEDUP_GOAL", "INTERVAL_Z", "BenchmarkSummary",
-           "benchmark_summary", "benchmark_tests", "pareto_front", "benchmark_report"]
+           "benchmark_goals", "benchmark_summary", "benchmark_tests", "pareto_front",
+           "benchmark_report"]
 
 #: the issue's bar for the defaults: relative error at most this on the headline quantities
+#: (benchmark.accuracy_goal's default; a dataset's own config says its goal)
 ACCURACY_GOAL = 0.02
-#: ... at this many times less run time than the reference, or better
+#: ... at this many times less run time than the reference, or better (benchmark.speedup_goal)
 SPEEDUP_GOAL = 10.0
 #: the verdict's interval: the mean error +- this many standard errors (std / sqrt(seeds));
 #: "meets" needs all of it within the goal, "misses" all of it outside (or the speed missed),
@@ -55,6 +58,8 @@ class BenchmarkSummary:
     table: pd.DataFrame
     verdict: dict
     tests: tuple[str, ...] = tuple(HEADLINE)
+    accuracy_goal: float = ACCURACY_GOAL
+    speedup_goal: float = SPEEDUP_GOAL
 
 
 def _mean_std(values: np.ndarray) -> tuple[float, float]:
@@ -64,19 +69,28 @@ def _mean_std(values: np.ndarray) -> tuple[float, float]:
     return float(ok.mean()), float(ok.std(ddof=1)) if ok.size > 1 else math.nan
 
 
-def _outcome(error: float, stderr: float, speedup: float) -> str:
-    """``meets``, ``misses`` or ``not resolved``: the goal against the interval
-    error +- :data:`INTERVAL_Z` standard errors (module notes)."""
+def _outcome(error: float, stderr: float, speedup: float, accuracy_goal: float = ACCURACY_GOAL,
+             speedup_goal: float = SPEEDUP_GOAL) -> str:
+    """``meets``, ``misses`` or ``not resolved``: the goals against the speedup and the
+    interval error +- :data:`INTERVAL_Z` standard errors (module notes)."""
     if not (math.isfinite(error) and math.isfinite(speedup)):
         return "not resolved"
-    if speedup < SPEEDUP_GOAL:
+    if speedup < speedup_goal:
         return "misses"
     half = INTERVAL_Z * stderr if math.isfinite(stderr) else math.inf
-    if abs(error) + half <= ACCURACY_GOAL:
+    if abs(error) + half <= accuracy_goal:
         return "meets"
-    if abs(error) - half > ACCURACY_GOAL:
+    if abs(error) - half > accuracy_goal:
         return "misses"
     return "not resolved"
+
+
+def benchmark_goals(ds: xr.Dataset) -> tuple[float, float]:
+    """The accuracy and speedup goals of the benchmark dataset ``ds`` (its config's
+    ``benchmark.accuracy_goal`` and ``speedup_goal``; the issue's before they existed)."""
+    config = json.loads(ds.attrs.get("config_json", "{}")).get("benchmark", {})
+    return (float(config.get("accuracy_goal", ACCURACY_GOAL)),
+            float(config.get("speedup_goal", SPEEDUP_GOAL)))
 
 
 def benchmark_tests(ds: xr.Dataset) -> tuple[str, ...]:
@@ -130,18 +144,20 @@ def benchmark_summary(ds: xr.Dataset) -> BenchmarkSummary:
                                               np.abs(table[f"{name}_error"].values))
     verdict = {}
     tests = benchmark_tests(ds)
+    accuracy_goal, speedup_goal = benchmark_goals(ds)
     if "default" in set(table["variant"]):
         d = table.set_index("variant").loc["default"]
         for test in tests:
             name, label = HEADLINE[test]
             speedup = 1.0 / d[f"{test}_time_ratio"]
             error, stderr = d[f"{name}_error"], d[f"{name}_stderr"]
-            outcome = _outcome(error, stderr, speedup)
+            outcome = _outcome(error, stderr, speedup, accuracy_goal, speedup_goal)
             verdict[test] = {"quantity": label, "speedup": speedup, "error": error,
                              "spread": d[f"{name}_spread"], "stderr": stderr,
                              "seeds": int(d["seeds"]), "outcome": outcome,
                              "meets": outcome == "meets"}
-    return BenchmarkSummary(table=table, verdict=verdict, tests=tests)
+    return BenchmarkSummary(table=table, verdict=verdict, tests=tests,
+                            accuracy_goal=accuracy_goal, speedup_goal=speedup_goal)
 
 
 def _pareto_figure(summary: BenchmarkSummary):
@@ -165,8 +181,9 @@ def _pareto_figure(summary: BenchmarkSummary):
         for xi, yi, name_i in zip(x[ok], y[ok], table["variant"].values[ok], strict=True):
             ax.annotate(name_i, (xi, yi), fontsize=7, xytext=(3, 3),
                         textcoords="offset points")
-        ax.axhline(100 * ACCURACY_GOAL, color="tab:red", lw=0.8, ls=":")
-        ax.axvline(1.0 / SPEEDUP_GOAL, color="tab:red", lw=0.8, ls=":")
+        ax.axhline(100 * summary.accuracy_goal, color="tab:red", lw=0.8, ls=":")
+        if summary.speedup_goal > 0:
+            ax.axvline(1.0 / summary.speedup_goal, color="tab:red", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_xlabel(f"{test} wall time / reference's")
         ax.set_ylabel(f"|error| of the {label} (%)")
@@ -214,8 +231,9 @@ def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
                      f"reference, {v['quantity']} error {_fmt(100 * v['error'], '{:+.2f}')} +- "
                      f"{_fmt(100 * v['spread'], '{:.2f}')} % (seed spread; standard error "
                      f"{_fmt(100 * v['stderr'], '{:.2f}')} % over {v['seeds']} seeds): "
-                     f"{_verdict_words(v['outcome'])} (<= {100 * ACCURACY_GOAL:g} % at >= "
-                     f"{SPEEDUP_GOAL:g} x; the mean +- {INTERVAL_Z:g} standard errors).")
+                     f"{_verdict_words(v['outcome'])} (<= {100 * summary.accuracy_goal:g} % at "
+                     f">= {summary.speedup_goal:g} x; the mean +- {INTERVAL_Z:g} standard "
+                     f"errors).")
     return "\n".join(lines) + "\n"
 
 
@@ -237,6 +255,7 @@ def benchmark_report(ds: xr.Dataset, *, source: str = "results/benchmark.nc"
         + base64.b64encode(png).decode(), failures=failures, source=source,
         seeds=[int(s) for s in ds["seed"].values], settings=dict(zip(
             map(str, ds["variant"].values), map(str, ds["settings"].values), strict=True)),
-        goal=100 * ACCURACY_GOAL, speedup_goal=SPEEDUP_GOAL, interval_z=INTERVAL_Z,
+        goal=100 * summary.accuracy_goal, speedup_goal=summary.speedup_goal,
+        interval_z=INTERVAL_Z,
         tests=summary.tests)
     return Report(html=html, figures={"pareto": png}), markdown

@@ -33,6 +33,7 @@ from gcrflow.report.benchmark import (
     INTERVAL_Z,
     SPEEDUP_GOAL,
     _outcome,
+    benchmark_goals,
     benchmark_report,
     benchmark_summary,
     pareto_front,
@@ -213,6 +214,26 @@ def test_a_benchmark_of_one_test_reads_and_reports_only_it(tmp_path):
 def test_the_verdict_judges_the_interval_not_the_mean(error, stderr, speedup, outcome):
     assert ACCURACY_GOAL == 0.02 and SPEEDUP_GOAL == 10.0 and INTERVAL_Z == 2.0
     assert _outcome(error, stderr, speedup) == outcome
+
+
+def test_the_goals_come_from_the_datasets_config(tmp_path):
+    table = load_benchmark(_table(tmp_path))
+    config = load_config(None, ["benchmark.seeds=[1, 2, 3]", "benchmark.accuracy_goal=0.03",
+                                "benchmark.speedup_goal=0"])
+    _write_runs(tmp_path / "bench", table, [1, 2, 3])
+    ds = merge_benchmark(table, tmp_path / "bench", config)
+    assert benchmark_goals(ds) == (0.03, 0.0)
+    # the default row: errors 0.02 on every seed (no spread), 3 x faster: within 3 % with no
+    # speed goal, where the goals (2 % at 10 x) miss it on the speed
+    summary = benchmark_summary(ds)
+    assert summary.verdict["biaxial"]["outcome"] == "meets"
+    _, markdown = benchmark_report(ds)
+    assert "meets the goal (<= 3 % at >= 0 x" in markdown
+    del ds.attrs["config_json"]  # a dataset from before the goals were keys
+    assert benchmark_goals(ds) == (ACCURACY_GOAL, SPEEDUP_GOAL)
+    assert benchmark_summary(ds).verdict["biaxial"]["outcome"] == "misses"
+    assert _outcome(0.025, 0.001, 1.0, 0.03, 0.0) == "meets"
+    assert _outcome(0.025, 0.004, 1.0, 0.03, 0.0) == "not resolved"
 
 
 def test_pareto_front():
