@@ -526,7 +526,11 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             # done only in quasi-static equilibrium with both axes at the stress: a stress read
             # in a transient (a packing still rearranging) is lost on relaxation
             axes = _axis_stresses(sw)
-            st.settled = (unbalanced <= unbalanced_tol
+            # not in the cycle the settling began (st.relax 0): that chunk ran on the
+            # preparation's softer contacts, and a sample ended there kept their overlaps and
+            # their time step (seed 18 of 64 of the benchmark's 548 disks: settled at once,
+            # then refused by the engine, the step 0.5 dt_c of kn 1e7 over dt_c of kn 1e8)
+            st.settled = (st.relax >= 1 and unbalanced <= unbalanced_tol
                           and all(abs(s_axis - target_stress) <= tol * target_stress
                                   for s_axis in axes)
                           and abs(axes[0] - axes[1]) <= ISOTROPY_SHARE * tol * 0.5
@@ -535,9 +539,9 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             # settling is bounded in chunks and in porosity, which the size sweeps need equal
             # (the porosity bound once the stress is back after a chunk at the test's stiffness:
             # a sample is never written with the stress of the softer contacts' overlaps)
-            done = (st.settled or st.relax >= settle_max
-                    or (porosity < target_porosity - settle_slack and st.relax >= 1
-                        and at_stress))
+            done = st.relax >= 1 and (
+                st.settled or st.relax >= settle_max
+                or (porosity < target_porosity - settle_slack and at_stress))
             if not done:
                 st.relax += 1  # one more chunk, the radii holding the stress
                 growth, vx, vy = _settle_control(result, axes, target_stress, st, gain=gain,

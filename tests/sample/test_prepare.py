@@ -117,6 +117,20 @@ def test_settling_is_bounded_and_says_so(caplog, monkeypatch):
     assert "settling stopped after 1 chunks" in caplog.text
 
 
+def test_a_packing_settled_when_the_settling_begins_still_settles_on_the_test_contacts():
+    """The chunk that ends the friction phase ran on the preparation's softer contacts
+    (prep.stiffness_number): a packing already in equilibrium there (wide tolerances make it
+    so at once; 1 of 64 benchmark samples of 548 disks was) must still run a chunk on the
+    test's, else its sample kept the soft overlaps and the engine refused the zero-step run
+    that ends the stage (the step of kn 1e7 over the critical step of kn 1e8)."""
+    config = load_config(overrides=[*SMALL, "prep.stress_tolerance=0.5",
+                                    "prep.unbalanced_tolerance=1"])
+    ds = prepare(config)
+    assert ds.attrs["settle_converged"] == 1 and ds.attrs["settle_chunks"] >= 1
+    assert ds.attrs["kn"] == config["contact"]["kn"]
+    assert abs(ds.attrs["wall_stress"] - 1000.0) <= 0.5 * 1000.0
+
+
 def test_a_target_looser_than_the_jam_is_warned_about(caplog, monkeypatch):
     """A target porosity above what the disks jam at with prep.initial_friction: the growth
     overshoots it before any friction step or settling; the sample is written, with a
