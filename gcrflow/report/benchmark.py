@@ -169,12 +169,15 @@ def _pareto_figure(summary: BenchmarkSummary):
         x = table[f"{test}_time_ratio"].values
         y = 100.0 * np.abs(table[f"{name}_error"].values)
         err = 100.0 * table[f"{name}_spread"].values
+        interval = 100.0 * INTERVAL_Z * table[f"{name}_stderr"].values
         ok = np.isfinite(x) & np.isfinite(y)
         for knob in dict.fromkeys(table["knob"]):
             sel = ok & (table["knob"].values == knob)
             if sel.any():
-                ax.errorbar(x[sel], y[sel], yerr=np.nan_to_num(err[sel]), fmt="o", ms=5,
-                            capsize=3, label=knob)
+                bars = ax.errorbar(x[sel], y[sel], yerr=np.nan_to_num(err[sel]), fmt="o",
+                                   ms=5, capsize=3, lw=0.8, label=knob)
+                ax.errorbar(x[sel], y[sel], yerr=np.nan_to_num(interval[sel]), fmt="none",
+                            elinewidth=4, alpha=0.45, color=bars[0].get_color())
         front = table[f"{test}_front"].values & ok
         order = np.argsort(x[front])
         ax.plot(x[front][order], y[front][order], "k--", lw=0.8, label="Pareto front")
@@ -187,7 +190,8 @@ def _pareto_figure(summary: BenchmarkSummary):
         ax.set_xscale("log")
         ax.set_xlabel(f"{test} wall time / reference's")
         ax.set_ylabel(f"|error| of the {label} (%)")
-        ax.set_title(f"{test}: mean over seeds, bars: seed spread")
+        ax.set_title(f"{test}: mean over seeds; bars: seed spread (thin), "
+                     f"{INTERVAL_Z:g} standard errors (thick)", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         if k == 0:
             ax.legend(fontsize=7)
@@ -205,25 +209,27 @@ def _verdict_words(outcome: str) -> str:
 
 
 def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
-    """The summary table as Markdown (for BENCHMARKS.md), errors in percent as mean +- seed
-    spread; "work": engine steps x particles, the machine-independent cost."""
-    head = ["variant", "knob", "seeds", "biaxial time (s)", "/ ref", "work / ref", *[
-        f"{LABELS[n]} error %" for n in TEST_ERRORS["biaxial"]], "CBR time (s)", "/ ref",
-        "work / ref", *[f"{LABELS[n]} error %" for n in TEST_ERRORS["cbr"]],
-        "front (biaxial / CBR)"]
+    """The summary table as Markdown (for BENCHMARKS.md), the columns of the tests run, errors
+    in percent as mean +- seed spread; "work": engine steps x particles, the
+    machine-independent cost."""
+    names = {"biaxial": "biaxial", "cbr": "CBR"}
+    head = ["variant", "knob", "seeds"]
+    for test in summary.tests:
+        head += [f"{names[test]} time (s)", "/ ref", "work / ref",
+                 *[f"{LABELS[n]} error %" for n in TEST_ERRORS[test]]]
+    head.append(f"front ({' / '.join(names[t] for t in summary.tests)})")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in summary.table.iterrows():
         def err(name, r=r):
             return (f"{_fmt(100 * r[f'{name}_error'], '{:+.2f}')} +- "
                     f"{_fmt(100 * r[f'{name}_spread'], '{:.2f}')}")
-        cells = [r["variant"], r["knob"], str(r["seeds"]),
-                 _fmt(r["biaxial_wall_time"], "{:.1f}"),
-                 _fmt(r["biaxial_time_ratio"], "{:.3f}"), _fmt(r["biaxial_work_ratio"], "{:.3f}"),
-                 *[err(n) for n in TEST_ERRORS["biaxial"]],
-                 _fmt(r["cbr_wall_time"], "{:.1f}"), _fmt(r["cbr_time_ratio"], "{:.3f}"),
-                 _fmt(r["cbr_work_ratio"], "{:.3f}"),
-                 *[err(n) for n in TEST_ERRORS["cbr"]],
-                 f"{'yes' if r['biaxial_front'] else 'no'} / {'yes' if r['cbr_front'] else 'no'}"]
+        cells = [r["variant"], r["knob"], str(r["seeds"])]
+        for test in summary.tests:
+            cells += [_fmt(r[f"{test}_wall_time"], "{:.1f}"),
+                      _fmt(r[f"{test}_time_ratio"], "{:.3f}"),
+                      _fmt(r[f"{test}_work_ratio"], "{:.3f}"),
+                      *[err(n) for n in TEST_ERRORS[test]]]
+        cells.append(" / ".join("yes" if r[f"{t}_front"] else "no" for t in summary.tests))
         lines.append("| " + " | ".join(cells) + " |")
     for test, v in summary.verdict.items():
         lines.append("")

@@ -201,6 +201,8 @@ def test_a_benchmark_of_one_test_reads_and_reports_only_it(tmp_path):
     assert v["error"] == pytest.approx(0.02) and v["seeds"] == 3
     report, markdown = benchmark_report(ds)
     assert "Defaults, biaxial" in markdown and "Defaults, cbr" not in markdown
+    assert "biaxial time (s)" in markdown and "CBR time" not in markdown
+    assert "CBR time" not in report.html
     assert "data:image/png;base64," in report.html
 
 
