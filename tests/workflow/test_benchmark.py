@@ -289,11 +289,13 @@ def test_the_benchmark_target_runs_every_variant_on_every_seed(tmp_path):
     assert counts["benchmark_merge"] == counts["benchmark_report"] == 1
 
 
-def test_the_rate_benchmark_runs_the_biaxial_test_only_under_its_name(tmp_path):
-    """The shipped overlay params/benchmark_rate.yaml: benchmark.name keeps it beside the
-    committed benchmark (its table params/benchmark_rate.tsv), benchmark.tests leaves out the
-    CBR test and its samples."""
-    overlay = ROOT / "params" / "benchmark_rate.yaml"
+@pytest.mark.parametrize("name, variants", [
+    ("benchmark_rate", [REFERENCE, "default"]), ("benchmark_defaults", [REFERENCE, "default"])])
+def test_a_shipped_overlay_runs_the_biaxial_test_only_under_its_name(tmp_path, name, variants):
+    """The shipped overlays params/benchmark_rate.yaml and benchmark_defaults.yaml:
+    benchmark.name keeps each beside the committed benchmark (its table params/<name>.tsv),
+    benchmark.tests leaves out the CBR test and its samples."""
+    overlay = ROOT / "params" / f"{name}.yaml"
     proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
                            "-d", str(tmp_path), "-n", "--cores", "2", "benchmark",
                            "--configfile", str(overlay)],
@@ -302,14 +304,14 @@ def test_the_rate_benchmark_runs_the_biaxial_test_only_under_its_name(tmp_path):
     config = load_config(overlay)
     assert config["benchmark"]["tests"] == ["biaxial"]
     seeds = len(config["benchmark"]["seeds"])
-    table = load_benchmark(ROOT / "params" / "benchmark_rate.tsv")
-    assert table.variants == [REFERENCE, "default"]
+    table = load_benchmark(ROOT / "params" / f"{name}.tsv")
+    assert table.variants == variants
     text = proc.stdout.split("Job stats:", 1)[1]
     counts = {line.split()[0]: int(line.split()[1]) for line in text.splitlines()
               if len(line.split()) == 2 and line.split()[1].isdigit()}
     assert "benchmark_cbr" not in counts
-    assert counts["benchmark_biaxial"] == counts["benchmark_analyze"] == 2 * seeds
+    assert counts["benchmark_biaxial"] == counts["benchmark_analyze"] == len(variants) * seeds
     assert counts["benchmark_prepare"] == seeds  # one biaxial sample per seed, shared
-    assert "reports/benchmark_rate.html" in proc.stdout
-    assert "results/benchmark_rate/runs/" in proc.stdout
+    assert f"reports/{name}.html" in proc.stdout
+    assert f"results/{name}/runs/" in proc.stdout
     assert "results/benchmark/" not in proc.stdout
