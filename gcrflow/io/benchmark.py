@@ -236,10 +236,6 @@ ERROR_QUANTITIES = ("peak_deviator_stress", "smoothed_peak_deviator_stress",
 #: axial strain over which the deviator stress is averaged before its peak is taken: one
 #: row of a small specimen's series is one draw of its stick-slip noise (+-20 % at 548 disks)
 PEAK_WINDOW = 0.005
-#: the tests whose run time is recorded, by role
-TIMED = tuple(TEST_ROLES)
-
-
 def _open_result(path: Path) -> tuple[xr.Dataset | None, str]:
     """The dataset at ``path`` loaded and ``""``, or None and its error for a failure dataset
     (``gcrflow guard``); a missing or unreadable file is an error naming it."""
@@ -294,10 +290,10 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
 
     started = time.perf_counter()
     variants, seeds = table.variants, [int(s) for s in config["benchmark"]["seeds"]]
-    tests = [t for t in TEST_ROLES if t in config["benchmark"].get("tests", TIMED)]
+    tests = [t for t in TEST_ROLES if t in config["benchmark"].get("tests", TEST_ROLES)]
     shape = (len(variants), len(seeds))
     values = {name: np.full(shape, np.nan) for name in QUANTITIES}
-    for test in TIMED:
+    for test in TEST_ROLES:
         for what in ("wall_time", "steps", "particles"):
             values[f"{test}_{what}"] = np.full(shape, np.nan)
     computed = {"pressure_2_54": _pressure_2_54, "smoothed_peak": _smoothed_peak}
@@ -321,7 +317,7 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
                     ds = opened[role]
                     values[name][i, j] = (computed[source](ds) if source in computed
                                           else _attr(ds, source))
-            for test in TIMED:
+            for test in TEST_ROLES:
                 if test in opened:
                     for what, attr in (("wall_time", "wall_time_s"), ("steps", "steps"),
                                        ("particles", "particles")):
@@ -336,7 +332,7 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
         data[f"error_{name}"] = (("variant", "seed"), error, {
             "units": "1", "long_name": f"relative error of {name} against the reference "
                                        f"variant on the same seed's sample"})
-    for test in TIMED:
+    for test in TEST_ROLES:
         wall = values[f"{test}_wall_time"]
         data[f"{test}_wall_time"] = (("variant", "seed"), wall, {
             "units": "s", "long_name": f"wall time of the {test} test (its own work)"})

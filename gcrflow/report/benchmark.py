@@ -34,6 +34,11 @@ SPEEDUP_GOAL = 10.0
 #: "meets" needs all of it within the goal, "misses" all of it outside (or the speed missed),
 #: else the benchmark does not resolve the goal
 INTERVAL_Z = 2.0
+#: each test as the page and the Markdown name it
+TEST_NAMES = {"biaxial": "biaxial", "cbr": "CBR"}
+#: what the page and the Markdown say of each outcome
+VERDICT_WORDS = {"meets": "meets the goal", "misses": "misses the goal",
+                 "not resolved": "does not resolve the goal"}
 #: the headline quantity of each test (the Pareto plot's error axis) and its label
 HEADLINE = {"biaxial": ("smoothed_peak_deviator_stress",
                         f"peak deviator stress (mean over {100 * PEAK_WINDOW:g} % strain)"),
@@ -155,7 +160,7 @@ def benchmark_summary(ds: xr.Dataset) -> BenchmarkSummary:
             verdict[test] = {"quantity": label, "speedup": speedup, "error": error,
                              "spread": d[f"{name}_spread"], "stderr": stderr,
                              "seeds": int(d["seeds"]), "outcome": outcome,
-                             "meets": outcome == "meets"}
+                             "words": VERDICT_WORDS[outcome], "meets": outcome == "meets"}
     return BenchmarkSummary(table=table, verdict=verdict, tests=tests,
                             accuracy_goal=accuracy_goal, speedup_goal=speedup_goal)
 
@@ -203,16 +208,11 @@ def _fmt(value: float, fmt: str) -> str:
     return "-" if value is None or not math.isfinite(value) else fmt.format(value)
 
 
-def _verdict_words(outcome: str) -> str:
-    return {"meets": "meets the goal", "misses": "misses the goal"}.get(
-        outcome, "does not resolve the goal")
-
-
 def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
     """The summary table as Markdown (for BENCHMARKS.md), the columns of the tests run, errors
     in percent as mean +- seed spread; "work": engine steps x particles, the
     machine-independent cost."""
-    names = {"biaxial": "biaxial", "cbr": "CBR"}
+    names = TEST_NAMES
     head = ["variant", "knob", "seeds"]
     for test in summary.tests:
         head += [f"{names[test]} time (s)", "/ ref", "work / ref",
@@ -237,7 +237,7 @@ def _markdown(summary: BenchmarkSummary, ds: xr.Dataset) -> str:
                      f"reference, {v['quantity']} error {_fmt(100 * v['error'], '{:+.2f}')} +- "
                      f"{_fmt(100 * v['spread'], '{:.2f}')} % (seed spread; standard error "
                      f"{_fmt(100 * v['stderr'], '{:.2f}')} % over {v['seeds']} seeds): "
-                     f"{_verdict_words(v['outcome'])} (<= {100 * summary.accuracy_goal:g} % at "
+                     f"{v['words']} (<= {100 * summary.accuracy_goal:g} % at "
                      f">= {summary.speedup_goal:g} x; the mean +- {INTERVAL_Z:g} standard "
                      f"errors).")
     return "\n".join(lines) + "\n"
@@ -263,5 +263,5 @@ def benchmark_report(ds: xr.Dataset, *, source: str = "results/benchmark.nc"
             map(str, ds["variant"].values), map(str, ds["settings"].values), strict=True)),
         goal=100 * summary.accuracy_goal, speedup_goal=summary.speedup_goal,
         interval_z=INTERVAL_Z,
-        tests=summary.tests)
+        tests=summary.tests, test_names=[TEST_NAMES[t] for t in summary.tests])
     return Report(html=html, figures={"pareto": png}), markdown

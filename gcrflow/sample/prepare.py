@@ -526,11 +526,7 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             # done only in quasi-static equilibrium with both axes at the stress: a stress read
             # in a transient (a packing still rearranging) is lost on relaxation
             axes = _axis_stresses(sw)
-            # not in the cycle the settling began (st.relax 0): that chunk ran on the
-            # preparation's softer contacts, and a sample ended there kept their overlaps and
-            # their time step (seed 18 of 64 of the benchmark's 548 disks: settled at once,
-            # then refused by the engine, the step 0.5 dt_c of kn 1e7 over dt_c of kn 1e8)
-            st.settled = (st.relax >= 1 and unbalanced <= unbalanced_tol
+            st.settled = (unbalanced <= unbalanced_tol
                           and all(abs(s_axis - target_stress) <= tol * target_stress
                                   for s_axis in axes)
                           and abs(axes[0] - axes[1]) <= ISOTROPY_SHARE * tol * 0.5
@@ -538,7 +534,11 @@ def prepare(config: dict, *, command: str | None = None, sources=(),
             # ... or given up: a large packing at this stress creeps without end, so the
             # settling is bounded in chunks and in porosity, which the size sweeps need equal
             # (the porosity bound once the stress is back after a chunk at the test's stiffness:
-            # a sample is never written with the stress of the softer contacts' overlaps)
+            # a sample is never written with the stress of the softer contacts' overlaps);
+            # never in the cycle the settling began (st.relax 0): that chunk ran on the
+            # preparation's softer contacts, and a sample ended there kept their overlaps and
+            # their time step (seed 18 of 64 of the benchmark's 548 disks: settled at once,
+            # then refused by the engine, the step 0.5 dt_c of kn 1e7 over dt_c of kn 1e8)
             done = st.relax >= 1 and (
                 st.settled or st.relax >= settle_max
                 or (porosity < target_porosity - settle_slack and at_stress))

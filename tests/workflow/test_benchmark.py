@@ -270,18 +270,25 @@ def test_report_and_markdown_from_the_commands(tmp_path, capsys):
     assert not html2.exists() and not md2.exists()
 
 
-def test_the_benchmark_target_runs_every_variant_on_every_seed(tmp_path):
+def _dry_run(tmp_path: Path, *options: str) -> tuple[str, dict[str, int]]:
+    """``snakemake -n benchmark`` in ``tmp_path`` with ``options``: its output and its job
+    counts per rule."""
     proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
-                           "-d", str(tmp_path), "-n", "--cores", "2", "benchmark"],
+                           "-d", str(tmp_path), "-n", "--cores", "2", "benchmark", *options],
                           capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    text = proc.stdout.split("Job stats:", 1)[1]
+    counts = {line.split()[0]: int(line.split()[1]) for line in text.splitlines()
+              if len(line.split()) == 2 and line.split()[1].isdigit()}
+    return proc.stdout, counts
+
+
+def test_the_benchmark_target_runs_every_variant_on_every_seed(tmp_path):
+    _, counts = _dry_run(tmp_path)
     config = load_config()
     table = load_benchmark(ROOT / "params" / "benchmark.tsv")
     seeds = len(config["benchmark"]["seeds"])
     samples = {sample_id(table, v, config["benchmark"]["settings"]) for v in table.variants}
-    text = proc.stdout.split("Job stats:", 1)[1]
-    counts = {line.split()[0]: int(line.split()[1]) for line in text.splitlines()
-              if len(line.split()) == 2 and line.split()[1].isdigit()}
     n = len(table.variants) * seeds
     assert counts["benchmark_biaxial"] == n and counts["benchmark_cbr"] == n
     assert counts["benchmark_analyze"] == n
@@ -296,22 +303,15 @@ def test_a_shipped_overlay_runs_the_biaxial_test_only_under_its_name(tmp_path, n
     benchmark.name keeps each beside the committed benchmark (its table params/<name>.tsv),
     benchmark.tests leaves out the CBR test and its samples."""
     overlay = ROOT / "params" / f"{name}.yaml"
-    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
-                           "-d", str(tmp_path), "-n", "--cores", "2", "benchmark",
-                           "--configfile", str(overlay)],
-                          capture_output=True, text=True, timeout=300, check=False)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    stdout, counts = _dry_run(tmp_path, "--configfile", str(overlay))
     config = load_config(overlay)
     assert config["benchmark"]["tests"] == ["biaxial"]
     seeds = len(config["benchmark"]["seeds"])
     table = load_benchmark(ROOT / "params" / f"{name}.tsv")
     assert table.variants == variants
-    text = proc.stdout.split("Job stats:", 1)[1]
-    counts = {line.split()[0]: int(line.split()[1]) for line in text.splitlines()
-              if len(line.split()) == 2 and line.split()[1].isdigit()}
     assert "benchmark_cbr" not in counts
     assert counts["benchmark_biaxial"] == counts["benchmark_analyze"] == len(variants) * seeds
     assert counts["benchmark_prepare"] == seeds  # one biaxial sample per seed, shared
-    assert f"reports/{name}.html" in proc.stdout
-    assert f"results/{name}/runs/" in proc.stdout
-    assert "results/benchmark/" not in proc.stdout
+    assert f"reports/{name}.html" in stdout
+    assert f"results/{name}/runs/" in stdout
+    assert "results/benchmark/" not in stdout
