@@ -45,6 +45,7 @@ __all__ = [
     "ERROR_QUANTITIES",
     "merge_benchmark",
     "PEAK_WINDOW",
+    "STRAIN_CELL",
 ]
 
 #: the name of the reference row (the conservative settings every error is taken against)
@@ -221,6 +222,9 @@ QUANTITIES = {
                                       "PEAK_WINDOW of axial strain"),
     "peak_friction_angle": ("biaxial", "peak_friction_angle", "degree",
                             "peak mobilised friction angle"),
+    "peak_axial_strain": ("biaxial", "peak_axial_strain", "1",
+                          "axial strain of the peak row (at the test's end: the specimen "
+                          "still hardens and its peak is the last row)"),
     "fabric_a_peak": ("analyze_biaxial_peak", "fabric_a", "1",
                       "contact-normal anisotropy a at the peak"),
     "pressure_2_54": ("cbr", "pressure_2_54", "Pa",
@@ -236,6 +240,12 @@ ERROR_QUANTITIES = ("peak_deviator_stress", "smoothed_peak_deviator_stress",
 #: axial strain over which the deviator stress is averaged before its peak is taken: one
 #: row of a small specimen's series is one draw of its stick-slip noise (+-20 % at 548 disks)
 PEAK_WINDOW = 0.005
+#: each biaxial run's deviator stress is also compared strain by strain, as its mean over
+#: cells of this much axial strain: before the peak paired curves hardly scatter, so a bias of
+#: the numerics shows there that the peak's noise hides
+STRAIN_CELL = 0.0025
+
+
 def _open_result(path: Path) -> tuple[xr.Dataset | None, str]:
     """The dataset at ``path`` loaded and ``""``, or None and its error for a failure dataset
     (``gcrflow guard``); a missing or unreadable file is an error naming it."""
@@ -264,16 +274,36 @@ def _pressure_2_54(ds: xr.Dataset) -> float:
                          float(config["cbr"]["reading_window"]))
 
 
+def _deviator_curve(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """A biaxial output's (axial strain, deviator stress), rows of no strain increase left
+    out (a piecewise-linear curve for :func:`gcrflow.lab.cbr.mean_pressure`)."""
+    strain, q = ds["axial_strain"].values, ds["deviator_stress"].values
+    keep = np.concatenate(([True], np.diff(strain) > 0))
+    return strain[keep], q[keep]
+
+
 def _smoothed_peak(ds: xr.Dataset) -> float:
     """The largest mean of the deviator stress over :data:`PEAK_WINDOW` of axial strain (the
     window centred on each recorded strain), from a biaxial output's series."""
     from gcrflow.lab.cbr import mean_pressure  # the window mean of a piecewise-linear curve
 
-    strain, q = ds["axial_strain"].values, ds["deviator_stress"].values
-    keep = np.concatenate(([True], np.diff(strain) > 0))
-    strain, q = strain[keep], q[keep]
+    strain, q = _deviator_curve(ds)
     means = [mean_pressure(strain, q, at, PEAK_WINDOW) for at in strain]
     return float(np.nanmax(means)) if np.isfinite(means).any() else math.nan
+
+
+def _strain_cells(curves: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]],
+                  shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The centres of the :data:`STRAIN_CELL` cells up to the longest curve's end and each
+    (variant, seed) curve's mean deviator stress over each cell (NaN past its end)."""
+    from gcrflow.lab.cbr import mean_pressure
+
+    end = max((strain[-1] for strain, _ in curves.values()), default=0.0)
+    centres = (np.arange(int(end / STRAIN_CELL + 1e-9)) + 0.5) * STRAIN_CELL
+    means = np.full((*shape, centres.size), np.nan)
+    for (i, j), (strain, q) in curves.items():
+        means[i, j] = [mean_pressure(strain, q, at, STRAIN_CELL) for at in centres]
+    return centres, means
 
 
 def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapping, *,
@@ -298,6 +328,7 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
             values[f"{test}_{what}"] = np.full(shape, np.nan)
     computed = {"pressure_2_54": _pressure_2_54, "smoothed_peak": _smoothed_peak}
     failure = np.full(shape, "", dtype=object)
+    curves = {}
     inputs = []
     for i, variant in enumerate(variants):
         for j, seed in enumerate(seeds):
@@ -317,6 +348,8 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
                     ds = opened[role]
                     values[name][i, j] = (computed[source](ds) if source in computed
                                           else _attr(ds, source))
+            if "biaxial" in opened:
+                curves[i, j] = _deviator_curve(opened["biaxial"])
             for test in TEST_ROLES:
                 if test in opened:
                     for what, attr in (("wall_time", "wall_time_s"), ("steps", "steps"),
@@ -343,9 +376,19 @@ def merge_benchmark(table: BenchmarkTable, root: str | os.PathLike, config: Mapp
         data[f"speedup_{test}"] = (("variant", "seed"), wall[ref] / wall, {
             "units": "1", "long_name": f"the reference's {test} wall time over the variant's "
                                        f"(same seed)"})
+    centres, cells = _strain_cells(curves, shape)
+    data["deviator_stress_by_strain"] = (("variant", "seed", "axial_strain"), cells, {
+        "units": "Pa", "long_name": "mean deviator stress over each cell of STRAIN_CELL axial "
+                                    "strain (NaN past the run's end)"})
+    data["error_deviator_stress_by_strain"] = (
+        ("variant", "seed", "axial_strain"), cells / cells[ref] - 1.0, {
+            "units": "1", "long_name": "relative error of deviator_stress_by_strain against the "
+                                       "reference variant on the same seed's sample"})
     data["failure"] = (("variant", "seed"), failure.astype(str), {
         "long_name": "the first failed stage and its error (empty: none)"})
     coords = {"variant": variants, "seed": seeds,
+              "axial_strain": ("axial_strain", centres, {
+                  "units": "1", "long_name": "centre of a cell of STRAIN_CELL axial strain"}),
               "knob": ("variant", [table.knobs[v] for v in variants]),
               "base": ("variant", [table.bases[v] for v in variants]),
               "settings": ("variant", [json.dumps(table.cells[v], sort_keys=True)

@@ -18,7 +18,13 @@ import pandas as pd
 import xarray as xr
 
 from gcrflow.analysis.figures import _new_figure
-from gcrflow.io.benchmark import ERROR_QUANTITIES, PEAK_WINDOW, QUANTITIES, REFERENCE
+from gcrflow.io.benchmark import (
+    ERROR_QUANTITIES,
+    PEAK_WINDOW,
+    QUANTITIES,
+    REFERENCE,
+    STRAIN_CELL,
+)
 from gcrflow.report.study import Report, _png, report_environment
 
 __all__ = ["ACCURACY_GOAL", "SPEEDUP_GOAL", "INTERVAL_Z", "BenchmarkSummary",
@@ -204,6 +210,46 @@ def _pareto_figure(summary: BenchmarkSummary):
     return fig
 
 
+def _strain_figure(ds: xr.Dataset):
+    """Each variant's error of the deviator stress strain by strain (its mean over the seeds,
+    the band :data:`INTERVAL_Z` standard errors), or None for a dataset without it (a CBR-only
+    benchmark, one merged before it existed)."""
+    name = "error_deviator_stress_by_strain"
+    if name not in ds or ds.sizes.get("axial_strain", 0) == 0:
+        return None
+    fig = _new_figure((7.5, 4.6))
+    ax = fig.add_subplot()
+    strain = 100.0 * ds["axial_strain"].values
+    for variant in ds["variant"].values:
+        if variant == REFERENCE:
+            continue
+        errors = 100.0 * ds[name].sel(variant=variant).values  # (seed, axial_strain)
+        finite = np.isfinite(errors)
+        count = finite.sum(axis=0)
+        if not count.any():
+            continue
+        mean = np.where(count > 0, np.where(finite, errors, 0.0).sum(axis=0)
+                        / np.maximum(count, 1), np.nan)
+        squares = np.where(finite, errors - mean, 0.0) ** 2
+        spread = np.where(count > 1, np.sqrt(squares.sum(axis=0) / np.maximum(count - 1, 1)),
+                          np.nan)
+        half = INTERVAL_Z * spread / np.sqrt(np.maximum(count, 1))
+        line, = ax.plot(strain, mean, lw=1.2, label=str(variant))
+        ax.fill_between(strain, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+    ax.axhline(0.0, color="k", lw=0.6)
+    goal = 100.0 * benchmark_goals(ds)[0]
+    for sign in (-1.0, 1.0):
+        ax.axhline(sign * goal, color="tab:red", lw=0.8, ls=":")
+    ax.set_xlabel("axial strain (%)")
+    ax.set_ylabel("error of the deviator stress (%)")
+    ax.set_title(f"mean over seeds of each cell of {100 * STRAIN_CELL:g} % strain; bands: "
+                 f"{INTERVAL_Z:g} standard errors", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def _fmt(value: float, fmt: str) -> str:
     return "-" if value is None or not math.isfinite(value) else fmt.format(value)
 
@@ -251,6 +297,10 @@ def benchmark_report(ds: xr.Dataset, *, source: str = "results/benchmark.nc"
         raise ValueError(f"{source}: no {REFERENCE!r} variant")
     summary = benchmark_summary(ds)
     png = _png(_pareto_figure(summary))
+    figures = {"pareto": png}
+    by_strain = _strain_figure(ds)
+    if by_strain is not None:
+        figures["by_strain"] = _png(by_strain)
     markdown = _markdown(summary, ds)
     failures = [(str(v), int(s), str(ds["failure"].sel(variant=v, seed=s).values))
                 for v in ds["variant"].values for s in ds["seed"].values
@@ -258,10 +308,12 @@ def benchmark_report(ds: xr.Dataset, *, source: str = "results/benchmark.nc"
     html = report_environment().get_template("benchmark.html.j2").render(
         attrs=ds.attrs, table=summary.table.to_dict("records"), verdict=summary.verdict,
         errors=TEST_ERRORS, labels=LABELS, image="data:image/png;base64,"
-        + base64.b64encode(png).decode(), failures=failures, source=source,
+        + base64.b64encode(png).decode(), by_strain=None if by_strain is None else
+        "data:image/png;base64," + base64.b64encode(figures["by_strain"]).decode(),
+        failures=failures, source=source,
         seeds=[int(s) for s in ds["seed"].values], settings=dict(zip(
             map(str, ds["variant"].values), map(str, ds["settings"].values), strict=True)),
         goal=100 * summary.accuracy_goal, speedup_goal=summary.speedup_goal,
         interval_z=INTERVAL_Z,
         tests=summary.tests, test_names=[TEST_NAMES[t] for t in summary.tests])
-    return Report(html=html, figures={"pareto": png}), markdown
+    return Report(html=html, figures=figures), markdown

@@ -189,9 +189,10 @@ def test_clumps_raise_the_friction(test_run, clumped_sample, tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="open (issue 6): one run's peak is not reproducible "
                    "to 3 % at 2,247 disks (the default specimen's moved by -10.0 % at the "
-                   "engine's cell order, -0.1 % before); over 64 paired 548-disk specimens "
-                   "halving the rate lowers the peak by 3.3 +- 1.6 % (standard error; "
-                   "BENCHMARKS.md, 'Halving the loading rate'): under 3 % not shown")
+                   "engine's cell order, -0.1 % before); over 128 paired 562-disk specimens "
+                   "halving the rate lowers the peak by 2.55 +- 0.57 % (standard error) and "
+                   "the hardening curve by 3.3 to 4.1 % (BENCHMARKS.md, 'Halving the loading "
+                   "rate'): under 3 % not shown")
 def test_halving_the_strain_rate_keeps_the_peak(tmp_path):
     """On the default specimen (2,247 disks): at 290 disks one sample's peak is noise (the
     test sample moved by +0.85 %, -7.3 % and -9.0 % from one preparation to another as only

@@ -17,6 +17,7 @@ from gcrflow import cli
 from gcrflow.config import load_config
 from gcrflow.io.benchmark import (
     REFERENCE,
+    STRAIN_CELL,
     BenchmarkError,
     load_benchmark,
     merge_benchmark,
@@ -126,7 +127,8 @@ def _write_runs(root: Path, table, seeds, failed=()):
             biaxial = xr.Dataset({"axial_strain": ("step", strain), "deviator_stress": (
                 "step", 1e5 * scale * np.minimum(1.0, strain / 0.01))},
                 attrs=_attrs(10.0 / (k + 1), 1000, 500))
-            biaxial.attrs.update(peak_deviator_stress=1e5 * scale, peak_friction_angle=20.0 * scale)
+            biaxial.attrs.update(peak_deviator_stress=1e5 * scale, peak_friction_angle=20.0 * scale,
+                                 peak_axial_strain=0.01 * (k + 1))
             analysis = xr.Dataset(attrs=_attrs(0.1, 0, 500))
             analysis.attrs["fabric_a"] = 0.1 * scale
             pen = np.linspace(0.0, 0.0031, 32)
@@ -146,7 +148,7 @@ def test_merge_errors_and_speedups_against_the_reference(tmp_path):
     config = load_config(None, ["benchmark.seeds=[1, 2]"])
     _write_runs(tmp_path / "bench", table, [1, 2], failed=[("coarse", 2)])
     ds = merge_benchmark(table, tmp_path / "bench", config)
-    assert dict(ds.sizes) == {"variant": 4, "seed": 2}
+    assert dict(ds.sizes) == {"variant": 4, "seed": 2, "axial_strain": 20}
     assert list(ds["knob"].values) == ["reference", "time_step", "default", "base_diameter"]
     dt = ds.sel(variant="dt")
     np.testing.assert_allclose(dt["error_peak_deviator_stress"], 0.01, rtol=1e-9)
@@ -160,8 +162,19 @@ def test_merge_errors_and_speedups_against_the_reference(tmp_path):
     # the bearing pressure at 2.54 mm: the window mean of the linear curve is its value there
     np.testing.assert_allclose(ds["pressure_2_54"].sel(variant=REFERENCE), 1e9 * 0.00254)
     assert float(ds["biaxial_particles"].sel(variant="dt", seed=1)) == 500
+    # strain by strain: cells of STRAIN_CELL up to the end (5 %), their centres the coordinate;
+    # the synthetic curves scale by (1 + 0.01 k): the dt variant's error is 1 % in every cell
+    assert ds.sizes["axial_strain"] == round(0.05 / STRAIN_CELL)
+    np.testing.assert_allclose(ds["axial_strain"][:2], [0.5 * STRAIN_CELL, 1.5 * STRAIN_CELL])
+    np.testing.assert_allclose(dt["error_deviator_stress_by_strain"], 0.01, rtol=1e-9)
+    # the first cell's mean of the linear rise q = 1e5 s * strain / 0.01 (seed 1: s = 1.1)
+    np.testing.assert_allclose(ds["deviator_stress_by_strain"].sel(variant=REFERENCE, seed=1)[0],
+                               1.1e5 * 0.5 * STRAIN_CELL / 0.01, rtol=1e-9)
+    # where each peak lies (the test's end: a specimen that still hardens)
+    np.testing.assert_allclose(ds["peak_axial_strain"].sel(seed=1), [0.01, 0.02, 0.03, 0.04])
     coarse = ds.sel(variant="coarse", seed=2)
     assert np.isnan(coarse["error_peak_deviator_stress"])
+    assert np.isnan(coarse["error_deviator_stress_by_strain"]).all()  # the failed run
     assert "unstable" in str(coarse["failure"].values)
     assert np.isfinite(coarse["error_pressure_2_54"]) and ds.attrs["failed"] == 1
     assert json.loads(ds.attrs["config_json"])["benchmark"]["seeds"] == [1, 2]
@@ -204,6 +217,13 @@ def test_a_benchmark_of_one_test_reads_and_reports_only_it(tmp_path):
     assert "biaxial time (s)" in markdown and "CBR time" not in markdown
     assert "CBR time" not in report.html
     assert "data:image/png;base64," in report.html
+    # the strain-by-strain figure beside the Pareto plot; a dataset merged before it had
+    # none: the page goes without it
+    assert set(report.figures) == {"pareto", "by_strain"} and 'id="by-strain"' in report.html
+    older = ds.drop_vars(["deviator_stress_by_strain", "error_deviator_stress_by_strain",
+                          "axial_strain"])
+    report, _ = benchmark_report(older)
+    assert set(report.figures) == {"pareto"} and 'id="by-strain"' not in report.html
 
 
 @pytest.mark.parametrize("error, stderr, speedup, outcome", [
@@ -297,14 +317,18 @@ def test_the_benchmark_target_runs_every_variant_on_every_seed(tmp_path):
 
 
 @pytest.mark.parametrize("name, variants", [
-    ("benchmark_rate", [REFERENCE, "default"]), ("benchmark_defaults", [REFERENCE, "default"])])
+    ("benchmark_rate", [REFERENCE, "default"]), ("benchmark_defaults", [REFERENCE, "default"]),
+    ("benchmark_rate_ladder", [REFERENCE, "I_1.25e-4", "default", "I_5e-4", "I_1e-3"])])
 def test_a_shipped_overlay_runs_the_biaxial_test_only_under_its_name(tmp_path, name, variants):
-    """The shipped overlays params/benchmark_rate.yaml and benchmark_defaults.yaml:
+    """The shipped overlays params/benchmark_{rate,defaults,rate_ladder}.yaml:
     benchmark.name keeps each beside the committed benchmark (its table params/<name>.tsv),
     benchmark.tests leaves out the CBR test and its samples."""
     overlay = ROOT / "params" / f"{name}.yaml"
-    stdout, counts = _dry_run(tmp_path, "--configfile", str(overlay))
+    stdout, counts = _dry_run(tmp_path, "--configfile", str(overlay), "--printshellcmds")
     config = load_config(overlay)
+    # the overlay's own settings reach the stages on top of params/config.yaml's
+    for key, value in config["benchmark"]["settings"].items():
+        assert f"--set {key}={value:g}" in stdout, key
     assert config["benchmark"]["tests"] == ["biaxial"]
     seeds = len(config["benchmark"]["seeds"])
     table = load_benchmark(ROOT / "params" / f"{name}.tsv")
@@ -315,3 +339,31 @@ def test_a_shipped_overlay_runs_the_biaxial_test_only_under_its_name(tmp_path, n
     assert f"reports/{name}.html" in stdout
     assert f"results/{name}/runs/" in stdout
     assert "results/benchmark/" not in stdout
+
+
+@pytest.mark.parametrize("name", ["benchmark_rate"])
+def test_a_committed_rate_benchmark_is_its_shipped_overlays_and_its_pages_are_current(name):
+    """Issue 6's rate criterion is a mean over many paired specimens (BENCHMARKS.md, 'Halving
+    the loading rate', 'The rate ladder'): the committed dataset reports/<name>.nc was made by
+    the shipped overlay and table (its seeds, tests, settings and goals; the variants' cells),
+    every run finished, reports/<name>.md is what this code writes from it, and its verdict
+    line is the one BENCHMARKS.md quotes. Changing the overlay or the table without running
+    it again, or the report without rendering it again, fails here."""
+    import yaml
+
+    overlay = yaml.safe_load((ROOT / "params" / f"{name}.yaml").read_text())["benchmark"]
+    with xr.open_dataset(ROOT / "reports" / f"{name}.nc") as ds:
+        ds = ds.load()
+    made = json.loads(ds.attrs["config_json"])["benchmark"]
+    for key in ("name", "seeds", "tests", "accuracy_goal", "speedup_goal"):
+        assert made[key] == overlay[key], key
+    for key, value in overlay["settings"].items():
+        assert made["settings"][key] == value, key
+    table = load_benchmark(ROOT / "params" / f"{name}.tsv")
+    assert list(ds["variant"].values) == table.variants
+    for variant in table.variants:
+        assert json.loads(str(ds["settings"].sel(variant=variant).values)) == table.cells[variant]
+    assert list(ds["seed"].values) == overlay["seeds"] and ds.attrs["failed"] == 0
+    _, markdown = benchmark_report(ds, source=f"results/{name}.nc")
+    assert (ROOT / "reports" / f"{name}.md").read_text() == markdown
+    assert markdown.strip().splitlines()[-1] in (ROOT / "BENCHMARKS.md").read_text()
