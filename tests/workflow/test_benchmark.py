@@ -341,7 +341,7 @@ def test_a_shipped_overlay_runs_the_biaxial_test_only_under_its_name(tmp_path, n
     assert "results/benchmark/" not in stdout
 
 
-@pytest.mark.parametrize("name", ["benchmark_rate"])
+@pytest.mark.parametrize("name", ["benchmark_rate", "benchmark_rate_ladder"])
 def test_a_committed_rate_benchmark_is_its_shipped_overlays_and_its_pages_are_current(name):
     """Issue 6's rate criterion is a mean over many paired specimens (BENCHMARKS.md, 'Halving
     the loading rate', 'The rate ladder'): the committed dataset reports/<name>.nc was made by
