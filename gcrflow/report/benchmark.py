@@ -224,15 +224,10 @@ def _strain_figure(ds: xr.Dataset):
         if variant == REFERENCE:
             continue
         errors = 100.0 * ds[name].sel(variant=variant).values  # (seed, axial_strain)
-        finite = np.isfinite(errors)
-        count = finite.sum(axis=0)
+        count = np.isfinite(errors).sum(axis=0)
         if not count.any():
             continue
-        mean = np.where(count > 0, np.where(finite, errors, 0.0).sum(axis=0)
-                        / np.maximum(count, 1), np.nan)
-        squares = np.where(finite, errors - mean, 0.0) ** 2
-        spread = np.where(count > 1, np.sqrt(squares.sum(axis=0) / np.maximum(count - 1, 1)),
-                          np.nan)
+        mean, spread = np.array([_mean_std(cell) for cell in errors.T]).T
         half = INTERVAL_Z * spread / np.sqrt(np.maximum(count, 1))
         line, = ax.plot(strain, mean, lw=1.2, label=str(variant))
         ax.fill_between(strain, mean - half, mean + half, color=line.get_color(), alpha=0.2)
