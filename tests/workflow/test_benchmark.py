@@ -349,9 +349,7 @@ def test_a_committed_rate_benchmark_is_its_shipped_overlays_and_its_pages_are_cu
     every run finished, reports/<name>.md is what this code writes from it, and its verdict
     line is the one BENCHMARKS.md quotes. Changing the overlay or the table without running
     it again, or the report without rendering it again, fails here."""
-    import yaml
-
-    overlay = yaml.safe_load((ROOT / "params" / f"{name}.yaml").read_text())["benchmark"]
+    overlay = load_config(ROOT / "params" / f"{name}.yaml")["benchmark"]
     with xr.open_dataset(ROOT / "reports" / f"{name}.nc") as ds:
         ds = ds.load()
     made = json.loads(ds.attrs["config_json"])["benchmark"]
