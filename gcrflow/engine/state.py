@@ -238,8 +238,13 @@ def _is_permutation(order, n: int) -> bool:
 
 
 def state_fingerprint(scene: Scene) -> str:
-    """Hash of everything in ``scene`` that the dynamics depend on (every array's bits, the
-    material, box, periodicity; not ``time``, ``step`` or ``restart``)."""
+    """Hash of the state ``scene`` is in (every array's bits, the material, box,
+    periodicity; not ``time``, ``step`` or ``restart``, and not the walls' controls).
+
+    A wall's velocity and servo settings (target force, gain, speed cap) are what the next
+    run is told to do, not the state it starts from: a test that re-targets its walls
+    between two runs keeps the restart state, so the runs continue one trajectory with a
+    control that changes at the step between them."""
     h = hashlib.blake2b(digest_size=16)
 
     def add(a, dtype) -> None:
@@ -255,8 +260,7 @@ def state_fingerprint(scene: Scene) -> str:
     add(list(scene.box), f8)
     add(list(scene.periodic), i1)
     w, b, c = scene.walls, scene.bonds, scene.history
-    for a, dt in ((w.p0, f8), (w.p1, f8), (w.vel, f8), (w.servo, i1), (w.servo_force, f8),
-                  (w.servo_gain, f8), (w.servo_vmax, f8), (b.i, i4), (b.j, i4), (b.rest, f8),
+    for a, dt in ((w.p0, f8), (w.p1, f8), (b.i, i4), (b.j, i4), (b.rest, f8),
                   (b.shear, f8), (b.broken, i1), (b.break_step, i8), (b.break_x, f8),
                   (b.break_y, f8), (c.i, i4), (c.j, i4), (c.shear, f8), (c.rolling, f8)):
         add(a, dt)
