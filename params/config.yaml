@@ -74,6 +74,7 @@ cbr:
   piston_width: 0.0496   # m (ASTM 3 in^2 piston)
   speed: null            # m/s; null: from the target inertial number
   inertial_number: 0.0005  # at reference_pressure 20 kPa, the bearing pressure met (docs/cli.md)
+  speed_rule: fixed      # fixed | pressure: the speed of that inertial number at the piston pressure met
   local_damping: 0.0     # penetration: viscous contact damping (damping_ratio 0.2) instead
   max_penetration: 0.0127  # m
   surcharge: 2730.0      # Pa, the ASTM 4.54 kg surcharge

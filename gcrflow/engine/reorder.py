@@ -88,7 +88,7 @@ def permuted(scene: Scene, order: np.ndarray, *, checked: bool = False) -> Scene
     if r is not None and (checked or r.valid_for(scene)):
         moved = {name: getattr(r, name)[order] for name in ("force", "torque", "clump_offset")
                  if getattr(r, name) is not None}
-        out.restart = dataclasses.replace(r, order=None, **moved)
+        out.restart = dataclasses.replace(r, order=None, continuation=None, **moved)
         out.restart.fingerprint = state_fingerprint(out)
     return out
 

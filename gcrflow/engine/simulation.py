@@ -301,6 +301,58 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
                      springs, rotation, features, restart)
 
 
+@dataclass
+class _Continuation:
+    """The loop arrays a run ended with, kept on its result scene's restart state: a run of
+    that scene whose walls' controls alone were changed since (a lab stage re-targeting its
+    walls between chunks) goes on in them, without copying, re-listing or renumbering the
+    scene. The same arithmetic as preparing it again, at a cost independent of its size.
+    Used once: the next run advances the arrays."""
+
+    prep: _Prepared
+    end: Scene  # the end state in the run's particle order
+    order: np.ndarray | None
+    key: tuple  # (skin, max_overlap, specialize, cell_sort_every) of the run
+    used: bool = False
+
+    def __deepcopy__(self, memo) -> None:
+        return None  # a copied scene prepares its own arrays (the same arithmetic)
+
+
+def _offer_continuation(scene: Scene, continuation: _Continuation) -> None:
+    if scene.restart is not None:
+        scene.restart.continuation = continuation
+
+
+def _take_continuation(scene: Scene, key: tuple, damping_flow):
+    """(scene in the loop's order, order, prepared arrays) to continue the run that produced
+    ``scene`` (its restart state already checked to be the scene's), with the scene's wall
+    controls and ``damping_flow``; None where ``prepare`` must run: another skin or option,
+    a renumbering step, a bond set compiled out since, or the arrays already advanced."""
+    c = None if scene.restart is None else scene.restart.continuation
+    if not isinstance(c, _Continuation) or c.used or c.key != key or c.end.step != scene.step:
+        return None
+    every = key[3]
+    intact = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
+    if (every and scene.step % every == 0) or (c.prep.bonds is not None) != intact:
+        return None
+    c.used = True
+    prep = c.prep
+    w = scene.walls
+    if prep.walls is not None:
+        for k, control in ((2, w.vel), (3, w.servo), (4, w.servo_force), (5, w.servo_gain),
+                           (6, w.servo_vmax)):
+            prep.walls[k][:] = control
+    physics = prep.physics
+    flow = None
+    if damping_flow is not None and physics[4] is not None:
+        flow = _damping_flow(damping_flow, physics[2])
+    prep.physics = physics[:6] + (flow,)
+    prep.restart = c.end.restart
+    inner = dataclasses.replace(c.end, walls=w, time=scene.time)
+    return inner, c.order, prep
+
+
 def _damping_flow(damping_flow, period) -> tuple:
     """(Lxx, Lxy, Lyx, Lyy, ox, oy) of ``damping_flow`` = (velocity gradient 2 x 2, origin);
     ValueError naming what is wrong."""
@@ -414,9 +466,14 @@ def run(
         scene.validate()
         if scene.restart is not None and not scene.restart.valid_for(scene):
             scene = dataclasses.replace(scene, restart=None)  # stale: checked once, here
-        order = entry_order(scene, cell_sort_every, checked=True)
-        inner = scene if order is None else permuted(scene, order, checked=True)
-        prep = prepare(inner, skin, max_overlap, specialize, damping_flow, checked=True)
+        key = (skin, float(max_overlap), bool(specialize), cell_sort_every)
+        taken = _take_continuation(scene, key, damping_flow)
+        if taken is not None:
+            inner, order, prep = taken
+        else:
+            order = entry_order(scene, cell_sort_every, checked=True)
+            inner = scene if order is None else permuted(scene, order, checked=True)
+            prep = prepare(inner, skin, max_overlap, specialize, damping_flow, checked=True)
         zeta = scene.material.damping_ratio
         dt_c = _critical(prep, zeta)
         if dt is None:
@@ -456,8 +513,10 @@ def run(
         result.rebuilds = rebuilds
         result.dt_critical = dt_c
         result.steps = int(steps)
+        end = result.scene
         if order is not None:
             result = _in_scene_numbering(result, order)
+        _offer_continuation(result.scene, _Continuation(prep, end, order, key))
     finally:
         numba.set_num_threads(previous_threads)
     result.wall_time_s = _time.perf_counter() - started

@@ -202,6 +202,9 @@ class RestartState:
     #: the particle order the run worked in when it ended (``reorder``): its particle k was
     #: this scene's particle order[k]; the next run continues in it (None: it sorts afresh)
     order: np.ndarray | None = None
+    #: the loop arrays the run ended with (``simulation``'s continuation), for the next run
+    #: of this scene to go on in without preparing it again; never saved, used once
+    continuation: object | None = field(default=None, repr=False, compare=False)
 
     def valid_for(self, scene: Scene) -> bool:
         """Whether this state belongs to ``scene`` as it is now (nothing changed since)."""

@@ -71,6 +71,10 @@ STANDARD_PRESSURE = {0.00254: 6.9e6, 0.00508: 10.3e6}
 #: and at the slow quasi-static speed a tiny mould did not seat in cbr.seating_max_chunks
 SEATING_INERTIAL_NUMBER, SEATING_PRESSURE = 1e-3, 6.9e6
 
+#: rows of piston pressure whose mean sets the next chunk's speed (``cbr.speed_rule``
+#: ``pressure``): 10 chunks average out the pressure's chunk-to-chunk fluctuation
+SPEED_PRESSURE_ROWS = 10
+
 BOTTOM, RIGHT, PISTON, LEFT, PISTON_LEFT, PISTON_RIGHT, PLATE_LEFT, PLATE_RIGHT = range(8)
 PISTON_SIDES = (PISTON_LEFT, PISTON_RIGHT)
 PISTON_WALLS = (PISTON, *PISTON_SIDES)
@@ -85,6 +89,8 @@ CBR_SERIES: dict[str, tuple[str, str]] = {
                              "p the piston pressure"),
     "surcharge_pressure": ("Pa", "mean pressure on the two surcharge plates"),
     "surcharge_heave": ("m", "mean upward displacement of the surcharge plates since seating"),
+    "piston_speed": ("m s-1", "piston speed of the chunk that ended at this row (row 0: the "
+                               "speed the penetration starts at)"),
     **MESO_META,
     "time": ("s", "simulated time since seating"),
     "engine_step": ("1", "engine step count of the state"),
@@ -93,6 +99,7 @@ CBR_SERIES: dict[str, tuple[str, str]] = {
 CBR_ATTRS: dict[str, str] = {
     "cbr_2_54": "percent", "cbr_5_08": "percent", "cbr": "percent", "origin_correction": "m",
     "pressure_2_54": "Pa", "pressure_5_08": "Pa", "piston_speed": "m s-1",
+    "max_piston_speed": "m s-1",
     "piston_width": "m", "surcharge": "Pa", "target_inertial_number": "1",
     "mean_inertial_number": "1", "max_inertial_number": "1", "max_penetration": "m",
     "mould_width": "m", "specimen_height": "m", "particles": "1", "seating_chunks": "1",
@@ -216,6 +223,12 @@ class CBRTest(LoadingTest):
     def __init__(self, config: dict, scene, xl: float, xr: float, speed: float,
                  seating_speed: float):
         c = config["cbr"]
+        #: the speed follows the pressure met (the quasi-static rate of cbr.inertial_number
+        #: at the recent piston pressure, never below cbr.reference_pressure's)
+        self.follow = c["speed"] is None and c["speed_rule"] == "pressure"
+        self.target_inertial = float(c["inertial_number"])
+        self.reference_pressure = float(c["reference_pressure"])
+        self.vmax_factor = float(c["servo_vmax_factor"])
         self.surcharge = float(c["surcharge"])
         self.width = float(c["piston_width"])
         self.max_penetration = float(c["max_penetration"])
@@ -230,7 +243,6 @@ class CBRTest(LoadingTest):
         self.log_interval = float(c["log_interval"])
         self.save = list(c["save_states"])
         self.speed = speed
-        self.vmax = float(c["servo_vmax_factor"]) * speed
         self.seating_vmax = float(c["servo_vmax_factor"]) * seating_speed
         m = self.seating_material = scene.material
         local, viscous = c["local_damping"], c["damping_ratio"]
@@ -246,7 +258,9 @@ class CBRTest(LoadingTest):
         state.scene.material = (self.seating_material if state.phase == "seat"
                                 else self.penetration_material)
         dt = next_dt(state, self.dt_factor)
-        vmax = self.seating_vmax if state.phase == "seat" else self.vmax
+        speed = self.piston_speed(state)
+        state.marks["piston_speed"] = speed
+        vmax = self.seating_vmax if state.phase == "seat" else self.vmax_factor * speed
         for w in PLATES:
             servo_wall(state, w, self.surcharge * self.plate_length, dt=dt, alpha=self.alpha,
                        vmax=vmax)
@@ -262,7 +276,18 @@ class CBRTest(LoadingTest):
         else:
             for w in PISTON_WALLS:
                 walls.servo[w] = 0
-                walls.vel[w] = (0.0, -self.speed)
+                walls.vel[w] = (0.0, -speed)
+
+    def piston_speed(self, state: LoadingState) -> float:
+        """The penetration speed of the next chunk: ``self.speed``, or with the pressure
+        rule the quasi-static speed at the mean piston pressure of the last
+        :data:`SPEED_PRESSURE_ROWS` rows (at least the reference pressure)."""
+        if not self.follow:
+            return self.speed
+        recent = state.series.get("piston_pressure", [])[-SPEED_PRESSURE_ROWS:]
+        pressure = max(self.reference_pressure, float(np.mean(recent)) if recent else 0.0)
+        return self.width * quasi_static_rate(self.target_inertial, self.diameter,
+                                              self.density, pressure)
 
     def _piston_force(self, result) -> float:
         return float(sum(result.wall_force[w, 1] for w in PISTON_WALLS))
@@ -303,14 +328,16 @@ class CBRTest(LoadingTest):
             state.phase, state.phase_chunk = "penetrate", state.chunks
             state.saved["start"] = (0, result)
         m = state.marks
+        speed = m["piston_speed"]  # of the chunk just run (row 0: the one penetration starts at)
         penetration = m["face0"] - float(walls.p0[PISTON, 1])
         row = {
             "penetration": penetration, "piston_pressure": piston,
             "piston_force": piston * self.width,
-            "inertial_number": inertial_number(self.speed / self.width, self.diameter,
+            "inertial_number": inertial_number(speed / self.width, self.diameter,
                                                self.density, piston),
             "surcharge_pressure": float(np.mean(plates)),
             "surcharge_heave": float(np.mean([walls.p0[w, 1] for w in PLATES])) - m["plate0"],
+            "piston_speed": speed,
             **meso_row(result),
             "time": result.scene.time - m["t0"], "engine_step": float(result.scene.step),
         }
@@ -386,16 +413,18 @@ def cbr(config: dict, sample: xr.Dataset, *, command: str | None = None,
     values = cbr_values(s["penetration"], s["piston_pressure"], float(c["slope_window"]),
                         float(c["reading_window"]))
     inertial = s["inertial_number"][1:]
+    mean_speed = float(np.mean(s["piston_speed"][1:])) if test.follow else speed
     attrs = {
         "cbr_2_54": values.cbr_2_54, "cbr_5_08": values.cbr_5_08, "cbr": values.cbr,
         "origin_correction": values.origin_correction, "pressure_2_54": values.pressure_2_54,
         "pressure_5_08": values.pressure_5_08, "piston_speed": speed, "piston_width": piston,
         "surcharge": test.surcharge, "target_inertial_number": target,
         # at the mean pressure: a row where the piston just lost its contacts has I -> inf
-        "mean_inertial_number": inertial_number(speed / piston, diameter,
-                                                scene.material.density,
+        "mean_inertial_number": inertial_number(mean_speed / piston,
+                                                diameter, scene.material.density,
                                                 float(np.mean(s["piston_pressure"][1:])))
         if inertial.size else math.nan,
+        "max_piston_speed": float(np.max(s["piston_speed"])),
         "max_inertial_number": float(np.nanmax(inertial)) if inertial.size else math.nan,
         "max_penetration": test.max_penetration, "mould_width": width,
         "specimen_height": height, "particles": np.int64(scene.count),

@@ -140,6 +140,34 @@ def test_speed_from_the_target_inertial_number(test_run, cbr_sample):
     assert np.mean(pressure > 0) > 0.7
 
 
+def test_speed_follows_the_pressure_met(cbr_sample, tmp_path):
+    """``cbr.speed_rule=pressure``: each chunk's speed is the quasi-static speed at the mean
+    piston pressure of the 10 rows before it (never below the reference pressure's, here set
+    below the ~15 kPa this mould bears so that the rule acts), and the piston moves at it."""
+    from gcrflow.lab.cbr import SPEED_PRESSURE_ROWS
+
+    out = tmp_path / "follow.nc"
+    reference = 2000.0
+    args = [*SMALL, "cbr.max_penetration=0.003", "cbr.speed_rule=pressure",
+            f"cbr.reference_pressure={reference}", "cbr.save_states=[]"]
+    assert run_cbr(cbr_sample, out, args) == 0
+    with xr.open_dataset(out) as ds:
+        ds = ds.load()
+    with xr.open_dataset(cbr_sample) as sample:
+        d = 2 * float(sample["radius"].mean())
+    c = load_config()["cbr"]
+    pressure, speed = ds["piston_pressure"].values, ds["piston_speed"].values
+    for row in range(1, pressure.size):
+        recent = pressure[max(0, row - SPEED_PRESSURE_ROWS):row]
+        expected = 0.02 * quasi_static_rate(c["inertial_number"], d, 2650.0,
+                                            max(reference, float(np.mean(recent))))
+        assert speed[row] == pytest.approx(expected, rel=1e-12), row
+    pen, t = ds["penetration"].values, ds["time"].values
+    np.testing.assert_allclose(np.diff(pen) / np.diff(t), speed[1:], rtol=1e-9)
+    assert speed.max() > 1.5 * speed[0]  # the rule did act
+    assert ds.attrs["max_piston_speed"] == speed.max()
+
+
 def test_surcharge_is_held_on_average(test_run):
     # measured with cbr.servo_alpha 0.25: 3245 Pa on average (4112 Pa at 0.1, the value the
     # working tree had for a while; at 0.5 the seating of this sample trips the energy guard)

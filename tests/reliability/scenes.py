@@ -123,7 +123,8 @@ def periodic_gas(seed: int = 0, side: int = 8, xmin: float = -0.0137) -> Scene:
 
 
 def scene_bits(scene: Scene) -> dict:
-    """Every array and scalar of a scene (restart state included), as bytes."""
+    """Every array and scalar of a scene (restart state included, but not the loop arrays
+    it keeps for the next run: the same state, however they hold it), as bytes."""
     out = {}
     for name in ("pos", "vel", "omega", "radius", "clump", "fixed"):
         out[name] = np.asarray(getattr(scene, name)).tobytes()
@@ -133,6 +134,8 @@ def scene_bits(scene: Scene) -> dict:
             out[f"{group}.{name}"] = np.asarray(value).tobytes()
     if scene.restart is not None:
         for name, value in vars(scene.restart).items():
+            if name == "continuation":
+                continue
             out[f"restart.{name}"] = value if isinstance(value, str) else (
                 None if value is None else np.asarray(value).tobytes())
     out["time"] = float(scene.time).hex()

@@ -138,3 +138,40 @@ def test_run_command_in_chunks_is_one_call(tmp_path, monkeypatch, capsys):
         assert ds["fn"].values.tobytes() == whole.contacts.fn.tobytes()
         assert ds.attrs["stress_xx"] == whole.stress[0, 0]
         assert ds.attrs["dt_critical"] == whole.dt_critical
+
+
+def _retarget(scene) -> None:
+    """What a lab stage does between chunks: the lid's servo force and a wall's velocity."""
+    scene.walls.servo_force[3] *= 1.5
+    scene.walls.servo_gain[3] *= 0.5
+    scene.walls.vel[1] = (-1e-3, 0.0)
+
+
+def test_retargeted_walls_keep_the_restart_state(scene):
+    """A wall's velocity and servo settings are controls, not state: changed between two runs
+    they keep the restart state (and its particle order), which moving a wall does not."""
+    first = run(scene, A, skin=SKIN, cell_sort_every=EVERY)
+    _retarget(first.scene)
+    assert first.scene.restart.valid_for(first.scene)
+    moved = first.scene.copy()
+    moved.walls.p0[1, 0] += 1e-6
+    assert not moved.restart.valid_for(moved)
+
+
+def test_the_continued_run_is_the_prepared_one(scene):
+    """The next run of a result's scene goes on in the loop arrays the run ended with (its
+    walls re-targeted): bit-identical to preparing the same scene afresh (a copy, which
+    drops them), and running that scene a second time gives the same result again."""
+    kw = dict(skin=SKIN, cell_sort_every=EVERY)
+    first = run(scene, A, **kw)
+    _retarget(first.scene)
+    fresh = first.scene.copy()
+    assert fresh.restart.continuation is None and first.scene.restart.continuation is not None
+    continued = run(first.scene, B, dt=first.dt, **kw)
+    again = run(first.scene, B, dt=first.dt, **kw)
+    prepared = run(fresh, B, dt=first.dt, **kw)
+    assert differences(result_bits(continued), result_bits(prepared)) == []
+    assert differences(result_bits(again), result_bits(prepared)) == []
+    # and the re-targeting acted: the same run without it ends elsewhere
+    untouched = run(run(scene, A, **kw).scene, B, dt=first.dt, **kw)
+    assert differences(result_bits(untouched), result_bits(continued)) != []
