@@ -7,7 +7,9 @@ against one ``gcrflow.engine.run`` call of the same scene, same walls, physics a
 For each thread count it runs the stage (config defaults plus ``--set``; keep the test short
 with ``biaxial.max_strain`` or ``cbr.max_penetration``), then ``run`` of the stage's end state
 (its walls still moving and servo-controlled as the last chunk left them) for as many steps in
-one call, at the stage's step factor and skin. Both rates are million particle-steps per
+one call, at the stage's step factor and skin (without the biaxial test's background flow of
+the local damping: give ``--set biaxial.damp_fluctuations=false`` for the same physics on both
+sides). Both rates are million particle-steps per
 second of the whole call, the stage's start-up included; their ratio is the stage's speed as a
 fraction of the engine's. With ``--profile`` the stage runs under cProfile once more and the
 time is split by where it goes (engine loop, prepare and list rebuild, contact list and

@@ -187,3 +187,41 @@ def test_material_design_script_runs_the_grid_and_fits_a_surface(tmp_path):
     empty = subprocess.run([sys.executable, str(report), str(tmp_path), "--nc", str(nc),
                             "--md", str(md)], capture_output=True, text=True)
     assert empty.returncode == 2 and "no biaxial" in empty.stderr
+
+
+def test_stage_speed_script_times_the_stage_against_one_run(tmp_path):
+    """benchmarks/stage_speed.py on the reliability tests' tiny sample: one row per thread
+    count, whose rates are the particle-steps over the two measured times and whose ratio is
+    their quotient; the profile's parts add up to its total; the JSON keeps the rows."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import xarray as xr
+    from reliability.scenes import TINY
+
+    from gcrflow.config import load_config
+    from gcrflow.io.scene import write_dataset
+    from gcrflow.sample.prepare import prepare
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "stage_speed.py"
+    sample = tmp_path / "sample.nc"
+    write_dataset(prepare(load_config(None, TINY)), sample)
+    out = tmp_path / "speed.json"
+    proc = subprocess.run([sys.executable, str(script), "biaxial", str(sample), "--threads", "1",
+                           "--repeats", "1", "--profile", "--json", str(out),
+                           *(f"--set={o}" for o in TINY), "--set", "biaxial.max_strain=0.002"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    record = json.loads(out.read_text())
+    (row,) = record["rows"]
+    with xr.open_dataset(sample) as ds:
+        disks = ds.sizes["particle"] if "particle" in ds.sizes else ds["radius"].size
+    assert row["particles"] == disks and row["steps"] > 0
+    work = row["particles"] * row["steps"] / 1e6
+    assert row["stage_mps"] == pytest.approx(work / row["stage_s"])
+    assert row["ratio"] == pytest.approx(row["run_s"] / row["stage_s"])
+    parts = record["profile"]
+    assert sum(v for k, v in parts.items() if k != "total") == pytest.approx(parts["total"])
+    assert parts["engine loop"] > 0
+    assert f"| 1 | {disks} |" in proc.stdout
