@@ -147,7 +147,7 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
     every = not specialize
     has_clumps = scene.clump_count > 0 or every
     has_walls = scene.walls.count > 0 or every
-    has_bonds = (scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))) or every
+    has_bonds = _intact_bonds(scene) or every
     pair_shear = mat.friction > 0 or every
     rolling = mat.rolling_friction > 0 or every
     wall_shear = has_walls and (mat.wall_friction > 0 or every)
@@ -242,14 +242,10 @@ def prepare(scene: Scene, skin: float | None = None, max_overlap: float = 0.5,
            mat.bond_kn, mat.bond_ks, mat.bond_tensile_strength, mat.bond_shear_strength)
     wall_law = (mat.kn, mat.ks, mat.wall_friction, zeta, mat.rolling_friction,
                 mat.rolling_stiffness)
-    flow = None
-    if damping_flow is not None:
-        flow = _damping_flow(damping_flow, period)
-        if alpha is None:
-            flow = None  # no local damping: nothing to refer to the flow
-    physics = (law, wall_law, period, gravity, alpha, float(max_overlap), flow)
+    physics = (law, wall_law, period, gravity, alpha, float(max_overlap),
+               _loop_flow(damping_flow, alpha, period))
     # the springs that act (an idle, compiled-in feature adds no stiffness)
-    real_bonds = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
+    real_bonds = _intact_bonds(scene)
     springs = (mat.kn, mat.ks, mat.rolling_stiffness if mat.rolling_friction > 0 else 0.0,
                mat.bond_kn if real_bonds else 0.0, mat.bond_ks if real_bonds else 0.0)
 
@@ -333,8 +329,7 @@ def _take_continuation(scene: Scene, key: tuple, damping_flow):
     if not isinstance(c, _Continuation) or c.used or c.key != key or c.end.step != scene.step:
         return None
     every = key[3]
-    intact = scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
-    if (every and scene.step % every == 0) or (c.prep.bonds is not None) != intact:
+    if (every and scene.step % every == 0) or (c.prep.bonds is not None) != _intact_bonds(scene):
         return None
     c.used = True
     prep = c.prep
@@ -344,13 +339,24 @@ def _take_continuation(scene: Scene, key: tuple, damping_flow):
                            (6, w.servo_vmax)):
             prep.walls[k][:] = control
     physics = prep.physics
-    flow = None
-    if damping_flow is not None and physics[4] is not None:
-        flow = _damping_flow(damping_flow, physics[2])
-    prep.physics = physics[:6] + (flow,)
+    prep.physics = physics[:6] + (_loop_flow(damping_flow, physics[4], physics[2]),)
     prep.restart = c.end.restart
     inner = dataclasses.replace(c.end, walls=w, time=scene.time)
     return inner, c.order, prep
+
+
+def _intact_bonds(scene: Scene) -> bool:
+    """Whether the scene has a bond that still holds (the loop then compiles bonds in)."""
+    return scene.bonds.count > 0 and bool(np.any(scene.bonds.broken == 0))
+
+
+def _loop_flow(damping_flow, alpha, period) -> tuple | None:
+    """The loop's background flow: ``damping_flow`` checked (:func:`_damping_flow`), None
+    without one or without local damping (``alpha`` None: nothing refers to it)."""
+    if damping_flow is None:
+        return None
+    flow = _damping_flow(damping_flow, period)
+    return None if alpha is None else flow
 
 
 def _damping_flow(damping_flow, period) -> tuple:

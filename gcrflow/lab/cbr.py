@@ -243,7 +243,7 @@ class CBRTest(LoadingTest):
         self.log_interval = float(c["log_interval"])
         self.save = list(c["save_states"])
         self.speed = speed
-        self.seating_vmax = float(c["servo_vmax_factor"]) * seating_speed
+        self.seating_vmax = self.vmax_factor * seating_speed
         m = self.seating_material = scene.material
         local, viscous = c["local_damping"], c["damping_ratio"]
         self.penetration_material = replace(
